@@ -1,0 +1,123 @@
+"""Image and video output: PNG (pillow), MP4 (imageio + imageio-ffmpeg), frame labels."""
+from __future__ import annotations
+
+import os
+from typing import Iterable
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+FFMPEG_HINT = ("MP4 output needs the ffmpeg binary that imageio-ffmpeg ships: "
+               "pip install imageio-ffmpeg")
+
+
+class FFmpegUnavailable(RuntimeError):
+    """imageio-ffmpeg (or its ffmpeg binary) cannot be loaded."""
+
+
+def ffmpeg_available() -> tuple[bool, str]:
+    """(True, path to ffmpeg) or (False, why not, with the pip command to fix it)."""
+    try:
+        import imageio_ffmpeg
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+    except Exception as exc:  # ImportError, or RuntimeError when the binary is missing
+        return False, f"{FFMPEG_HINT} ({type(exc).__name__}: {exc})"
+    return True, exe
+
+
+def write_png(path, rgb) -> str:
+    """Write an (H, W, 3) uint8 array as PNG. Pillow writes no time stamp, so the
+    same array always gives the same bytes."""
+    path = os.fspath(path)
+    Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8), "RGB").save(path, format="PNG")
+    return path
+
+
+def _even(rgb: np.ndarray) -> np.ndarray:
+    """Pad by one edge row/column where needed: yuv420p needs even width and height."""
+    h, w = rgb.shape[:2]
+    if h % 2 or w % 2:
+        rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+    return rgb
+
+
+class Mp4Writer:
+    """Streaming H.264 writer (libx264, yuv420p). Use as a context manager::
+
+        with Mp4Writer("out.mp4", fps=12) as w:
+            w.append(rgb)
+    """
+
+    def __init__(self, path, *, fps: float = 12.0, quality: float = 8.0):
+        ok, info = ffmpeg_available()
+        if not ok:
+            raise FFmpegUnavailable(info)
+        import imageio.v2 as iio
+        self.path = os.fspath(path)
+        self.count = 0
+        self._size = None
+        # macro_block_size=2: keep the frame size (after _even), no resizing to 16s
+        self._writer = iio.get_writer(self.path, format="FFMPEG", mode="I", fps=fps,
+                                      codec="libx264", pixelformat="yuv420p", quality=quality,
+                                      macro_block_size=2, ffmpeg_log_level="error")
+
+    def append(self, rgb) -> None:
+        frame = _even(np.ascontiguousarray(rgb, dtype=np.uint8))
+        if self._size is None:
+            self._size = frame.shape
+        elif frame.shape != self._size:
+            raise ValueError(f"frame size changed from {self._size} to {frame.shape}")
+        self._writer.append_data(frame)
+        self.count += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def write_mp4(path, frames: Iterable, *, fps: float = 12.0, quality: float = 8.0) -> int:
+    """Encode (H, W, 3) uint8 frames to an MP4; returns the frame count.
+
+    Raises FFmpegUnavailable (saying ``pip install imageio-ffmpeg``) when ffmpeg
+    cannot be loaded."""
+    with Mp4Writer(path, fps=fps, quality=quality) as w:
+        for frame in frames:
+            w.append(frame)
+        return w.count
+
+
+def _font(size: int):
+    try:
+        return ImageFont.load_default(size=size)  # pillow >= 10.1: scalable default font
+    except TypeError:
+        return ImageFont.load_default()  # older pillow: fixed bitmap font
+
+
+def draw_label(rgb, text: str, *, position: str = "top-left", size: int | None = None,
+               color=(30, 30, 30), box=(255, 255, 255, 170)) -> np.ndarray:
+    """A copy of ``rgb`` with ``text`` written in a corner on a translucent box.
+
+    ``size`` is the font height [pixels], default 1/18 of the image height."""
+    img = Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8), "RGB").convert("RGBA")
+    h, w = img.height, img.width
+    size = max(8, int(round(h / 18))) if size is None else int(size)
+    font = _font(size)
+    overlay = Image.new("RGBA", img.size, (0, 0, 0, 0))
+    draw = ImageDraw.Draw(overlay)
+    x0, y0, x1, y1 = draw.textbbox((0, 0), text, font=font)
+    tw, th = x1 - x0, y1 - y0
+    pad = max(2, size // 4)
+    margin = max(2, size // 2)
+    left = margin if "left" in position else w - margin - tw - 2 * pad
+    top = margin if "top" in position else h - margin - th - 2 * pad
+    if box is not None:
+        draw.rectangle([left, top, left + tw + 2 * pad, top + th + 2 * pad], fill=tuple(box))
+    draw.text((left + pad - x0, top + pad - y0), text, font=font, fill=tuple(color) + (255,))
+    return np.asarray(Image.alpha_composite(img, overlay).convert("RGB"))
