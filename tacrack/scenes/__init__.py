@@ -1,0 +1,79 @@
+"""Named scenes and their presets (MODEL.md section 7).
+
+Each scene is a function of the preset that returns a ``SceneConfig``; the
+presets differ only in resolution (and in what the run records):
+``tiny`` runs in seconds (tests), ``default`` is the demo, ``fine`` is for a GPU.
+
+Sizes (the paper does not give them, MODEL.md section 7):
+- cube: 4 cm, the paper's density cube. The skin/core balance that decides
+  whether free faces crack depends on the cube count per side n, not on the
+  size (skin thickness h = size / n), so the size only sets gravity, which
+  hardly matters for the cube.
+- plate: 4 x 2 x 1 cm, half (2 cm) over the table edge. The paper's
+  10 x 2 x 0.4 cm strip folds flat under its own weight with the paper's wet
+  stiffness (E about 12 kPa, MODEL.md section 9) and inverts tets at the fold;
+  4 x 2 x 1 cm sags visibly (about 0.6 cm at t = 0) without folding.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from tacrack.config import ConfigError, DryingConfig, SceneConfig, SolverConfig, SupportConfig
+
+PRESETS = ("tiny", "default", "fine")
+
+CUBE_SIZE_CM = 4.0
+CUBE_CELLS = {"tiny": 8, "default": 24, "fine": 64}
+"""cubes per side of the cube scene"""
+
+PLATE_SIZE_CM = (4.0, 2.0, 1.0)
+PLATE_CELL_CM = {"tiny": 0.5, "default": 0.25, "fine": 0.0625}
+
+
+def cube(preset: str = "default") -> SceneConfig:
+    """A 4 cm clay cube glued to its board, drying for 25 h (the paper's photos: 13, 17, 25 h)."""
+    n = CUBE_CELLS[preset]
+    return SceneConfig(
+        name="cube", size=(CUBE_SIZE_CM,) * 3, cell_size=CUBE_SIZE_CM / n, hours=25.0,
+        frame_every_h=1.0 if preset != "tiny" else 5.0,
+        support=SupportConfig(kind="glued", base_dries=False),
+        drying=DryingConfig(stiffness_law="incremental", threshold_spread=0.1),
+        solver=SolverConfig(method="static", fracture="batch", drying_step_h=0.25),
+    )
+
+
+def plate(preset: str = "default") -> SceneConfig:
+    """A 4 x 2 x 1 cm plate, half over the table edge (x = 2 cm), drying 60 h under gravity."""
+    h = PLATE_CELL_CM[preset]
+    return SceneConfig(
+        name="plate", size=PLATE_SIZE_CM, cell_size=h, hours=60.0,
+        frame_every_h=1.0 if preset != "tiny" else 5.0,
+        support=SupportConfig(kind="glued", table_x_max=PLATE_SIZE_CM[0] / 2, base_dries=False),
+        drying=DryingConfig(stiffness_law="incremental", threshold_spread=0.1),
+        solver=SolverConfig(method="static", fracture="batch", drying_step_h=0.25),
+    )
+
+
+SCENES = {"cube": cube, "plate": plate}
+
+
+def get_scene(name: str, preset: str = "default") -> SceneConfig:
+    if name not in SCENES:
+        raise ConfigError(f"unknown scene {name!r}; choose one of: {', '.join(SCENES)}")
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
+    return SCENES[name](preset)
+
+
+def with_changes(config: SceneConfig, **changes) -> SceneConfig:
+    """Copy of a scene with top-level fields and nested ones given as 'solver.fracture' etc."""
+    top, nested = {}, {}
+    for key, value in changes.items():
+        if "." in key:
+            part, sub = key.split(".", 1)
+            nested.setdefault(part, {})[sub] = value
+        else:
+            top[key] = value
+    for part, vals in nested.items():
+        top[part] = dataclasses.replace(getattr(config, part), **vals)
+    return dataclasses.replace(config, **top).validate()

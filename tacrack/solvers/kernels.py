@@ -1,0 +1,454 @@
+"""Taichi kernels of the spring lattice: geometry, forces, tangent, CG, drying, explicit steps.
+
+Module-level kernels over ``ti.ndarray`` arguments: each compiles once per
+argument dtype/shape rank and then takes any lattice size for a few ms, so many
+small scenes (the test suite) do not recompile. Kernels read no Python globals
+except the constants below, allocate nothing and are deterministic on the CPU:
+forces are gathered per node through a CSR adjacency in a fixed order (no float
+atomics), and every reduction sums fixed blocks serially, then the block sums
+serially.
+
+Conventions: ``spring_nodes[s] = (a, b)``; ``spring_dir[s]`` is the unit vector
+from a to b; ``spring_tension[s] = k (l - L)`` (positive in tension) pulls a
+towards b. ``node_force`` is the net force = minus the energy gradient; fixed
+nodes have zero force and zero tangent rows. ``node_fixed`` is a bit mask of held
+components (1 = x, 2 = y, 4 = z; 7 = fully held, e.g. glued to the table).
+"""
+
+import taichi as ti
+
+BLOCK = 512
+"""entries per block in deterministic reductions"""
+
+nd = ti.types.ndarray()
+vec2 = ti.types.vector(2, ti.f64)
+vec3 = ti.types.vector(3, ti.f64)
+mat3 = ti.types.matrix(3, 3, ti.f64)
+
+
+@ti.func
+def _shrink_ratio(age, a3, a2, a1, limit, t_limit):
+    a = 1.0
+    if age >= t_limit:
+        a = limit
+    elif age > 0.0:
+        a = ti.max(((a3 * age + a2) * age + a1) * age + 1.0, limit)
+    return a
+
+
+@ti.kernel
+def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
+                spring_exposed_time: nd, spring_rest0: nd, spring_spread: nd,
+                spring_ratio_a: nd, spring_k: nd, spring_rest: nd, spring_threshold: nd,
+                t_now: ti.f64, a3: ti.f64, a2: ti.f64, a1: ti.f64, limit: ti.f64,
+                t_limit: ti.f64, k_base: ti.f64, k_slope: ti.f64, k_offset: ti.f64,
+                c_scale: ti.f64, c_width: ti.f64, c_offset: ti.f64, h_scale: ti.f64,
+                incremental: ti.i32):
+    """Drying update of every spring at drying hour ``t_now`` (MODEL.md section 4).
+
+    Surface springs take A from their own clock (t_now - exposed time), interior
+    springs keep A = 1. ``incremental`` = 1 keeps each spring's force continuous
+    when its stiffness changes before applying the new shrinkage (MODEL.md
+    section 9); 0 sets L = L0 A and k = K(A) (the paper read literally)."""
+    for s in spring_alive:
+        if spring_alive[s] != 0:
+            a_old = spring_ratio_a[s]
+            a_new = 1.0
+            if spring_surface[s] != 0:
+                a_new = _shrink_ratio(t_now - spring_exposed_time[s], a3, a2, a1, limit, t_limit)
+            a_new = ti.min(a_new, a_old)  # A never rises again
+            k_old = spring_k[s]
+            k_new = k_base * (k_slope * a_new + k_offset) * h_scale
+            if incremental != 0:
+                i, j = spring_nodes[s, 0], spring_nodes[s, 1]
+                length = (x[j] - x[i]).norm()
+                rest_tmp = length - (k_old / k_new) * (length - spring_rest[s])
+                spring_rest[s] = rest_tmp * (a_new / a_old)
+            else:
+                spring_rest[s] = spring_rest0[s] * a_new
+            spring_k[s] = k_new
+            spring_ratio_a[s] = a_new
+            c = c_scale * ti.exp((a_new - limit) / c_width) + c_offset
+            spring_threshold[s] = 1.0 + (c - 1.0) * (1.0 + spring_spread[s])
+
+
+@ti.kernel
+def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable: nd, spring_k: nd,
+                    spring_rest: nd, spring_rest0: nd, spring_ratio_a: nd,
+                    spring_threshold: nd, spring_dir: nd, spring_tension: nd,
+                    spring_ha: nd, spring_hb: nd, spring_energy: nd, spring_ratio: nd,
+                    clamp: ti.i32):
+    """Per spring: direction, tension, energy, stretch/threshold ratio and the
+    tangent K_s = ha I + hb d d^T with ha = k (1 - L/l), hb = k - ha: the exact
+    Hessian, or with ``clamp`` = 1 ha = k max(0, 1 - L/l), which keeps the tangent
+    positive semi-definite in compression."""
+    for s in spring_alive:
+        if spring_alive[s] != 0:
+            i, j = spring_nodes[s, 0], spring_nodes[s, 1]
+            e = x[j] - x[i]
+            length = e.norm()
+            d = e / ti.max(length, 1e-300)
+            k = spring_k[s]
+            stretch = length - spring_rest[s]
+            spring_dir[s] = d
+            spring_tension[s] = k * stretch
+            spring_energy[s] = 0.5 * k * stretch * stretch
+            ha = k * (1.0 - spring_rest[s] / ti.max(length, 1e-300))
+            if clamp != 0:
+                ha = ti.max(0.0, ha)
+            spring_ha[s] = ha
+            spring_hb[s] = k - ha
+            # stretch over the natural (dried) length L0 A, over the threshold; springs that
+            # cannot break (both ends held) report 0
+            spring_ratio[s] = (length / (spring_rest0[s] * spring_ratio_a[s]) / spring_threshold[s]
+                               * spring_breakable[s])
+        else:
+            spring_dir[s] = ti.Vector([0.0, 0.0, 0.0])
+            spring_tension[s] = 0.0
+            spring_energy[s] = 0.0
+            spring_ha[s] = 0.0
+            spring_hb[s] = 0.0
+            spring_ratio[s] = 0.0
+
+
+@ti.func
+def _mask(v, fixed):
+    out = v
+    for c in ti.static(range(3)):
+        if (fixed >> c) & 1:
+            out[c] = 0.0
+    return out
+
+
+@ti.func
+def _contact(z, xx, table_z, table_x_max):
+    """Penetration depth into the table top (>= 0)."""
+    pen = 0.0
+    if xx <= table_x_max and z < table_z:
+        pen = table_z - z
+    return pen
+
+
+@ti.kernel
+def node_force(x: nd, x_anchor: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd,
+               csr_offset: nd, csr_spring: nd, spring_nodes: nd, spring_dir: nd,
+               spring_tension: nd, force: nd, partial: nd, gravity: ti.f64,
+               table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64) -> vec2:
+    """Net force on every node (springs, gravity, table contact, friction anchors);
+    returns (sum |f|^2, sum fscale^2) over free nodes, where a node's force
+    scale is the sum of the magnitudes of the forces acting on it."""
+    n = x.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        s_res = 0.0
+        s_scale = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            f = ti.Vector([0.0, 0.0, 0.0])
+            if node_fixed[i] != 7:
+                scale = node_mass[i] * gravity
+                for e in range(csr_offset[i], csr_offset[i + 1]):
+                    s = csr_spring[e]
+                    t = spring_tension[s]
+                    sign = 1.0
+                    if spring_nodes[s, 0] != i:
+                        sign = -1.0
+                    f += (sign * t) * spring_dir[s]
+                    scale += ti.abs(t)
+                f[2] -= node_mass[i] * gravity
+                pen = _contact(x[i][2], x[i][0], table_z, table_x_max)
+                f[2] += contact_k * pen
+                ka = node_anchor_k[i]
+                f[0] -= ka * (x[i][0] - x_anchor[i][0])
+                f[1] -= ka * (x[i][1] - x_anchor[i][1])
+                f = _mask(f, node_fixed[i])
+                s_res += f.dot(f)
+                s_scale += scale * scale
+            force[i] = f
+        partial[blk, 0] = s_res
+        partial[blk, 1] = s_scale
+    out = ti.Vector([0.0, 0.0])
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        out[0] += partial[blk, 0]
+        out[1] += partial[blk, 1]
+    return out
+
+
+@ti.kernel
+def total_energy(x: nd, x_anchor: nd, x_rest: nd, node_mass: nd, node_anchor_k: nd,
+                 spring_energy: nd, partial: nd, gravity: ti.f64, table_z: ti.f64,
+                 table_x_max: ti.f64, contact_k: ti.f64) -> ti.f64:
+    """Elastic + gravitational (relative to the rest position) + contact + anchor energy [erg]."""
+    ns = spring_energy.shape[0]
+    nbs = (ns + BLOCK - 1) // BLOCK
+    n = x.shape[0]
+    nbn = (n + BLOCK - 1) // BLOCK
+    for blk in range(nbs + nbn):
+        acc = 0.0
+        if blk < nbs:
+            for s in range(blk * BLOCK, ti.min(ns, blk * BLOCK + BLOCK)):
+                acc += spring_energy[s]
+        else:
+            b = blk - nbs
+            for i in range(b * BLOCK, ti.min(n, b * BLOCK + BLOCK)):
+                pen = _contact(x[i][2], x[i][0], table_z, table_x_max)
+                ka = node_anchor_k[i]
+                dx = x[i][0] - x_anchor[i][0]
+                dy = x[i][1] - x_anchor[i][1]
+                acc += (node_mass[i] * gravity * (x[i][2] - x_rest[i][2])
+                        + 0.5 * contact_k * pen * pen + 0.5 * ka * (dx * dx + dy * dy))
+        partial[blk, 0] = acc
+    tot = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nbs + nbn):
+        tot += partial[blk, 0]
+    return tot
+
+
+@ti.kernel
+def spring_energy_sum(spring_energy: nd, partial: nd) -> ti.f64:
+    """Elastic energy [erg] of the springs alone."""
+    ns = spring_energy.shape[0]
+    nbs = (ns + BLOCK - 1) // BLOCK
+    for blk in range(nbs):
+        acc = 0.0
+        for s in range(blk * BLOCK, ti.min(ns, blk * BLOCK + BLOCK)):
+            acc += spring_energy[s]
+        partial[blk, 0] = acc
+    tot = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nbs):
+        tot += partial[blk, 0]
+    return tot
+
+
+@ti.func
+def _node_diag(z, xx, table_z, table_x_max, contact_k, ka):
+    dz = 0.0
+    if _contact(z, xx, table_z, table_x_max) > 0.0:
+        dz = contact_k
+    return ti.Vector([ka, ka, dz])
+
+
+@ti.kernel
+def block_jacobi(x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd, csr_offset: nd,
+                 csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd, precond: nd,
+                 table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
+    """Inverse of each node's 3x3 diagonal tangent block (block-Jacobi preconditioner)."""
+    for i in x:
+        m = ti.Matrix.zero(ti.f64, 3, 3)
+        fx = node_fixed[i]
+        if fx != 7:
+            for e in range(csr_offset[i], csr_offset[i + 1]):
+                s = csr_spring[e]
+                d = spring_dir[s]
+                # PSD part only (transverse stiffness clamped at 0): the preconditioner
+                # must stay positive definite even where the exact tangent is not
+                ha = ti.max(spring_ha[s], 0.0)
+                hb = spring_ha[s] + spring_hb[s] - ha
+                m += ha * ti.Matrix.identity(ti.f64, 3) + hb * d.outer_product(d)
+            dg = _node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, node_anchor_k[i])
+            for c in ti.static(range(3)):
+                m[c, c] += dg[c] + damp * node_mass[i]
+            for c in ti.static(range(3)):
+                if (fx >> c) & 1:
+                    for c2 in ti.static(range(3)):
+                        m[c, c2] = 0.0
+                        m[c2, c] = 0.0
+                    m[c, c] = 1.0
+            # springs that span less than 3-D (a node left on a sheet or a strand) leave
+            # the block singular: regularise with 1e-8 of its trace; a node without any
+            # stiffness is left out
+            tr = m[0, 0] + m[1, 1] + m[2, 2]
+            for c in ti.static(range(3)):
+                m[c, c] += 1e-8 * tr
+            if tr > 0.0:
+                m = m.inverse()
+                for c in ti.static(range(3)):
+                    if (fx >> c) & 1:
+                        m[c, c] = 0.0
+            else:
+                m = ti.Matrix.zero(ti.f64, 3, 3)
+        precond[i] = m
+
+
+@ti.kernel
+def tangent_apply(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd,
+                  csr_offset: nd, csr_neighbour: nd, csr_spring: nd, spring_dir: nd,
+                  spring_ha: nd, spring_hb: nd, partial: nd, table_z: ti.f64,
+                  table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64) -> ti.f64:
+    """q = (K + damp M) p: the matrix-free tangent product, gathered per node, with an
+    optional Levenberg-Marquardt term damp * mass; returns p . q."""
+    n = x.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            y = ti.Vector([0.0, 0.0, 0.0])
+            if node_fixed[i] != 7:
+                pi = p[i]
+                for e in range(csr_offset[i], csr_offset[i + 1]):
+                    s = csr_spring[e]
+                    dp = pi - p[csr_neighbour[e]]
+                    d = spring_dir[s]
+                    y += spring_ha[s] * dp + (spring_hb[s] * d.dot(dp)) * d
+                y += _node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, node_anchor_k[i]) * pi
+                y += (damp * node_mass[i]) * pi
+                y = _mask(y, node_fixed[i])
+                acc += pi.dot(y)
+            q[i] = y
+        partial[blk, 0] = acc
+    tot = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        tot += partial[blk, 0]
+    return tot
+
+
+@ti.kernel
+def cg_start(r: nd, precond: nd, z: nd, p: nd, u: nd, partial: nd) -> ti.f64:
+    """u = 0, z = P r, p = z; returns r . z."""
+    n = r.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            zi = precond[i] @ r[i]
+            z[i] = zi
+            p[i] = zi
+            u[i] = ti.Vector([0.0, 0.0, 0.0])
+            acc += r[i].dot(zi)
+        partial[blk, 0] = acc
+    tot = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        tot += partial[blk, 0]
+    return tot
+
+
+@ti.kernel
+def cg_step(alpha: ti.f64, u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd,
+            partial: nd) -> vec2:
+    """u += alpha p; r -= alpha q; z = P r; returns (r . z, r . r)."""
+    n = r.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        acc2 = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            u[i] += alpha * p[i]
+            ri = r[i] - alpha * q[i]
+            r[i] = ri
+            zi = precond[i] @ ri
+            z[i] = zi
+            acc += ri.dot(zi)
+            acc2 += ri.dot(ri)
+        partial[blk, 0] = acc
+        partial[blk, 1] = acc2
+    out = ti.Vector([0.0, 0.0])
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        out[0] += partial[blk, 0]
+        out[1] += partial[blk, 1]
+    return out
+
+
+@ti.kernel
+def cg_direction(beta: ti.f64, z: nd, p: nd):
+    """p = z + beta p."""
+    for i in z:
+        p[i] = z[i] + beta * p[i]
+
+
+@ti.kernel
+def axpy_to(out: nd, x: nd, alpha: ti.f64, u: nd):
+    """out = x + alpha u."""
+    for i in x:
+        out[i] = x[i] + alpha * u[i]
+
+
+@ti.kernel
+def dot_vec(a: nd, b: nd, partial: nd) -> ti.f64:
+    """a . b over nodes (deterministic)."""
+    n = a.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            acc += a[i].dot(b[i])
+        partial[blk, 0] = acc
+    tot = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        tot += partial[blk, 0]
+    return tot
+
+
+@ti.kernel
+def explicit_step(x: nd, v: nd, force: nd, node_mass: nd, node_fixed: nd, dt: ti.f64,
+                  damping: ti.f64, partial: nd) -> ti.f64:
+    """Symplectic Euler with linear (mass-proportional) damping, implicit in the
+    damping term: v <- (v + dt f/m) / (1 + c dt), x <- x + dt v. Returns the
+    kinetic energy after the step [erg] (deterministic sum)."""
+    n = x.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            if node_fixed[i] != 7:
+                vi = _mask((v[i] + dt * force[i] / node_mass[i]) / (1.0 + damping * dt), node_fixed[i])
+                v[i] = vi
+                x[i] += dt * vi
+                acc += 0.5 * node_mass[i] * vi.dot(vi)
+            else:
+                v[i] = ti.Vector([0.0, 0.0, 0.0])
+        partial[blk, 0] = acc
+    tot = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        tot += partial[blk, 0]
+    return tot
+
+
+@ti.kernel
+def gershgorin_omega2(node_mass: nd, node_fixed: nd, node_anchor_k: nd, csr_offset: nd,
+                      csr_spring: nd, spring_k: nd, spring_alive: nd, contact_k: ti.f64,
+                      partial: nd) -> ti.f64:
+    """Upper bound of omega_max^2 = lambda_max(M^-1 K): max over nodes of
+    (2 sum_s k_s + max(contact_k, anchor_k)) / m_i (Gershgorin's circle theorem on
+    the mass-scaled stiffness, with the tangent at its rest-state form k d d^T)."""
+    n = node_mass.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        best = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            if node_fixed[i] != 7:
+                acc = ti.max(contact_k, node_anchor_k[i])
+                for e in range(csr_offset[i], csr_offset[i + 1]):
+                    s = csr_spring[e]
+                    if spring_alive[s] != 0:
+                        acc += 2.0 * spring_k[s]
+                best = ti.max(best, acc / node_mass[i])
+        partial[blk, 0] = best
+    out = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        out = ti.max(out, partial[blk, 0])
+    return out
+
+
+@ti.kernel
+def max_ratio(spring_ratio: nd, partial: nd) -> ti.f64:
+    """Largest stretch/threshold ratio over the springs."""
+    ns = spring_ratio.shape[0]
+    nbs = (ns + BLOCK - 1) // BLOCK
+    for blk in range(nbs):
+        best = 0.0
+        for s in range(blk * BLOCK, ti.min(ns, blk * BLOCK + BLOCK)):
+            best = ti.max(best, spring_ratio[s])
+        partial[blk, 0] = best
+    out = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nbs):
+        out = ti.max(out, partial[blk, 0])
+    return out
