@@ -5,7 +5,7 @@ per triangle. Taichi must be initialised by the caller (``ti.init``).
 """
 from .camera import Camera
 from .io import FFmpegUnavailable, draw_label, ffmpeg_available, write_mp4, write_png
-from .raster import render_mesh, visibility
+from .raster import Ground, render_mesh, visibility
 
-__all__ = ["Camera", "render_mesh", "visibility", "write_png", "write_mp4", "draw_label",
+__all__ = ["Camera", "Ground", "render_mesh", "visibility", "write_png", "write_mp4", "draw_label",
            "ffmpeg_available", "FFmpegUnavailable"]

@@ -125,13 +125,15 @@ def surface_mesh(lattice, node_position, spring_alive, spring_dryness, *,
 
 
 def table_mesh(x_min: float, x_max: float, y_min: float, y_max: float, z: float = 0.0, *,
-               thickness: float | None = None, divisions: int = 24) -> SurfaceMesh:
+               thickness: float | None = None, divisions: int = 24, top: bool = True) -> SurfaceMesh:
     """A table slab whose top is the rectangle [x_min, x_max] x [y_min, y_max] at height z.
 
     The top is split into about ``divisions`` x ``divisions`` cells (small
     triangles rasterise in parallel; one huge triangle would run on one thread).
     ``thickness`` [cm] defaults to 4 % of the longer side; the four sides and the
-    bottom are included, so a table edge (the plate scene) shows as an edge."""
+    bottom are included, so a table edge (the plate scene) shows as an edge.
+    ``top=False`` leaves the top out (render.Ground draws it analytically, which
+    costs no rasterisation; that is what tacrack.animate does)."""
     for name, val in (("x_min", x_min), ("x_max", x_max), ("y_min", y_min), ("y_max", y_max),
                       ("z", z)):
         if not np.isfinite(val):
@@ -144,16 +146,16 @@ def table_mesh(x_min: float, x_max: float, y_min: float, y_max: float, z: float 
     ny = max(1, int(round(divisions * ly / max(lx, ly))))
     gx, gy = np.linspace(x_min, x_max, nx + 1), np.linspace(y_min, y_max, ny + 1)
     X, Y = np.meshgrid(gx, gy, indexing="ij")
-    top = np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], axis=1)
+    top_v = np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], axis=1)
     idx = np.arange(X.size).reshape(nx + 1, ny + 1)
     a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
     c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
     tris = [np.stack([a, b, c], 1), np.stack([a, c, d], 1)]  # normal +z
-    verts = [top]
+    verts = [top_v]
     colors = [np.tile(TABLE_COLOR, (2 * nx * ny, 1))]
     zb = z - thickness
     corners = np.array([[x_min, y_min], [x_max, y_min], [x_max, y_max], [x_min, y_max]])
-    base = len(top)
+    base = len(top_v)
     box = np.concatenate([np.c_[corners, np.full(4, z)], np.c_[corners, np.full(4, zb)]])
     verts.append(box)
     side = []
@@ -164,12 +166,14 @@ def table_mesh(x_min: float, x_max: float, y_min: float, y_max: float, z: float 
     side += [[base + 4, base + 7, base + 6], [base + 4, base + 6, base + 5]]  # bottom, -z
     tris.append(np.array(side))
     colors.append(np.tile(TABLE_SIDE_COLOR, (len(side), 1)))
+    if not top:
+        tris, colors = tris[2:], colors[1:]
     triangles = np.concatenate(tris).astype(np.int32)
     return SurfaceMesh(vertices=np.concatenate(verts), triangles=triangles,
                        face_color=np.concatenate(colors),
                        face_kind=np.full(len(triangles), KIND_TABLE, np.int8),
                        face_dryness=np.ones(len(triangles)),
-                       node_index=np.full(len(top) + 8, -1, np.int64))
+                       node_index=np.full(len(top_v) + 8, -1, np.int64))
 
 
 def merge_meshes(*meshes: SurfaceMesh) -> SurfaceMesh:
