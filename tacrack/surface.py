@@ -26,9 +26,9 @@ DRY_CLAY = np.array([0.87, 0.80, 0.68])
 """display RGB of clay dried to the shrink limit (dryness 1): light beige"""
 CRACK_WALL_SHADE = 0.9
 """factor on crack-wall colours so walls stay distinguishable once dry"""
-TABLE_COLOR = np.array([0.55, 0.42, 0.30])
-"""table top, a mid wood tone"""
-TABLE_SIDE_COLOR = np.array([0.42, 0.31, 0.22])
+TABLE_COLOR = np.array([0.62, 0.63, 0.66])
+"""table top: a neutral cool grey, so the clay's browns read against it"""
+TABLE_SIDE_COLOR = np.array([0.48, 0.49, 0.52])
 
 KIND_OUTER, KIND_CRACK, KIND_TABLE = 0, 1, 2
 

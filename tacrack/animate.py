@@ -1,0 +1,300 @@
+"""Simulation output folder -> frames, MP4, stills and a panel of the paper's stages.
+
+Reads the folder layout the simulation writes (docs/rendering.md):
+``OUT/lattice.npz``, ``OUT/snapshots/frame_*.npz``, ``OUT/metrics.csv``.
+Taichi must already be initialised (``ti.init``) by the caller.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import render
+from render import Camera, Ground
+from tacrack.surface import (TABLE_COLOR, lattice_arrays_from_npz, merge_meshes, parse_scene,
+                             surface_mesh, table_mesh)
+
+CUBE_STAGE_HOURS = (13.0, 17.0, 25.0)
+"""the paper's photographs of the cube (MODEL.md section 7)"""
+TABLE_MARGIN = 1.5
+"""an infinite table is drawn out to this many body sizes around the body (our choice)"""
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    path: Path
+    time_h: float
+    broken_springs: int
+    fragments: int
+    burst: bool
+
+
+def list_snapshots(out_dir) -> list[Snapshot]:
+    """Snapshots of a run in time order (ties: file order, so a burst frame written
+    after the regular one at the same hour comes after it)."""
+    snap_dir = Path(out_dir) / "snapshots"
+    found = []
+    for path in sorted(snap_dir.glob("frame_*.npz")):
+        with np.load(path, allow_pickle=False) as z:
+            found.append(Snapshot(
+                path=path, time_h=float(z["time_h"]),
+                broken_springs=int(z["broken_springs"]) if "broken_springs" in z.files else 0,
+                fragments=int(z["fragments"]) if "fragments" in z.files else 1,
+                burst=bool(z["burst"]) if "burst" in z.files else False))
+    order = sorted(range(len(found)), key=lambda i: (found[i].time_h, i))
+    return [found[i] for i in order]
+
+
+def read_metrics(out_dir) -> list[dict]:
+    """Rows of OUT/metrics.csv as dicts of floats (``snapshot`` stays a string); [] if absent."""
+    path = Path(out_dir) / "metrics.csv"
+    if not path.exists():
+        return []
+    rows = []
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            out = {}
+            for k, v in row.items():
+                if k == "snapshot":
+                    out[k] = (v or "").strip()
+                else:
+                    try:
+                        out[k] = float(v)
+                    except (TypeError, ValueError):
+                        out[k] = float("nan")
+            rows.append(out)
+    return rows
+
+
+def hour_label(time_h: float) -> str:
+    return f"{time_h:.1f} h"
+
+
+def body_bounds(lattice, scene: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Box to frame: rest bounds; for a body overhanging a table edge (the plate)
+    extended downward by half the overhang, to keep a sagging tip in view."""
+    x = lattice.node_position
+    lo, hi = x.min(axis=0).copy(), x.max(axis=0).copy()
+    table = np.asarray(lattice.table, dtype=float)
+    if np.isfinite(table[1]) and hi[0] > table[1]:
+        lo[2] -= 0.5 * (hi[0] - table[1])
+    return lo, hi
+
+
+def table_extent(lattice) -> tuple[float, float, float, float, float]:
+    """(x_min, x_max, y_min, y_max, z) of the table with infinities cut to
+    TABLE_MARGIN body sizes around the body."""
+    x = lattice.node_position
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    size = float(max((hi - lo)[:2].max(), 1e-9))
+    t = np.asarray(lattice.table, dtype=float)
+    pad = TABLE_MARGIN * size
+    cut = [max(t[0], lo[0] - pad), min(t[1], hi[0] + pad),
+           max(t[2], lo[1] - pad), min(t[3], hi[1] + pad)]
+    z = float(t[4]) if np.isfinite(t[4]) else float(lo[2])
+    return cut[0], cut[1], cut[2], cut[3], z
+
+
+class RunRenderer:
+    """Renders the snapshots of one output folder with a fixed framing."""
+
+    def __init__(self, out_dir, *, width: int = 1280, height: int = 720, camera: Camera | None = None,
+                 ssaa: int = 2, azimuth_deg: float = -55.0, elevation_deg: float = 28.0):
+        self.out_dir = Path(out_dir)
+        self.lattice = lattice_arrays_from_npz(self.out_dir / "lattice.npz")
+        self.scene = self.lattice.scene
+        self.width, self.height, self.ssaa = int(width), int(height), int(ssaa)
+        self.azimuth_deg, self.elevation_deg = azimuth_deg, elevation_deg
+        self.camera = camera
+        self.bounds = body_bounds(self.lattice, self.scene)
+        x0, x1, y0, y1, z = table_extent(self.lattice)
+        self.ground = Ground(z, x0, x1, y0, y1, tuple(TABLE_COLOR))
+        self.table_sides = table_mesh(x0, x1, y0, y1, z, top=False)
+
+    def camera_for(self, orbit_deg: float = 0.0, width: int | None = None,
+                   height: int | None = None) -> Camera:
+        w, h = width or self.width, height or self.height
+        if self.camera is not None:
+            if orbit_deg == 0.0:
+                return self.camera.with_size(w, h)
+            return _orbit(self.camera, orbit_deg).with_size(w, h)
+        return Camera.framing(*self.bounds, width=w, height=h,
+                              azimuth_deg=self.azimuth_deg + orbit_deg,
+                              elevation_deg=self.elevation_deg)
+
+    def render(self, snapshot_path, *, orbit_deg: float = 0.0, label: str | None = None,
+               width: int | None = None, height: int | None = None) -> np.ndarray:
+        """(H, W, 3) uint8 image of one snapshot, labelled with its hour (or ``label``)."""
+        with np.load(snapshot_path, allow_pickle=False) as z:
+            x = np.asarray(z["node_position"], dtype=np.float64)
+            alive = np.asarray(z["spring_alive"], dtype=bool)
+            dry = np.asarray(z["spring_dryness"], dtype=np.float64)
+            time_h = float(z["time_h"])
+        body = surface_mesh(self.lattice, x, alive, dry)
+        mesh = merge_meshes(body, self.table_sides)
+        cam = self.camera_for(orbit_deg, width, height)
+        rgb, _ = render.render_mesh(mesh.vertices, mesh.triangles, mesh.face_color, cam,
+                                    ssaa=self.ssaa, ground=self.ground)
+        return render.draw_label(rgb, hour_label(time_h) if label is None else label)
+
+
+def _orbit(camera: Camera, deg: float) -> Camera:
+    """The camera turned by ``deg`` about the vertical axis through its target."""
+    a = np.radians(deg)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    t = np.asarray(camera.target, float)
+    eye = t + rot @ (np.asarray(camera.eye, float) - t)
+    return Camera(tuple(eye), camera.target, camera.up, camera.fov_deg, camera.width,
+                  camera.height, camera.near)
+
+
+def _at_or_before(snaps: list[Snapshot], hour: float) -> Snapshot:
+    before = [s for s in snaps if s.time_h <= hour + 1e-9]
+    return before[-1] if before else snaps[0]
+
+
+def select_stages(out_dir, snaps: list[Snapshot], scene: dict) -> list[tuple[str, Snapshot]]:
+    """The panel's (name, snapshot) stages.
+
+    cube: nearest snapshot at or before 13, 17 and 25 h (the paper's photos).
+    plate: "sagging" = largest tip_sag_cm before the first break (metrics.csv;
+    without it, the last unbroken snapshot); "cracking" = first snapshot whose
+    broken-spring count reaches 10 % of the count at the broken stage (at least
+    1), so the cracks are visible but the plate is still whole; "broken" = first
+    snapshot with fragments >= 2, else the last one. Other scenes: first, middle,
+    last.
+    """
+    if not snaps:
+        return []
+    name = str(scene.get("name", "")).lower()
+    if name == "cube":
+        return [(hour_label(h), _at_or_before(snaps, h)) for h in CUBE_STAGE_HOURS]
+    if name == "plate":
+        unbroken = [s for s in snaps if s.broken_springs == 0] or snaps[:1]
+        sag = {r["snapshot"]: r.get("tip_sag_cm", float("nan")) for r in read_metrics(out_dir)
+               if r.get("snapshot")}
+        scored = [(sag.get(s.path.name, float("nan")), i) for i, s in enumerate(unbroken)]
+        scored = [(v, i) for v, i in scored if np.isfinite(v)]
+        sagging = unbroken[max(scored)[1]] if scored else unbroken[-1]
+        broken = next((s for s in snaps if s.fragments >= 2), snaps[-1])
+        threshold = max(1, int(np.ceil(0.1 * broken.broken_springs)))
+        cracking = next((s for s in snaps if s.broken_springs >= threshold
+                         and s.time_h <= broken.time_h and s.fragments < 2), broken)
+        return [("sagging", sagging), ("cracking", cracking), ("broken", broken)]
+    return [("start", snaps[0]), ("middle", snaps[len(snaps) // 2]), ("end", snaps[-1])]
+
+
+def render_run(out_dir, *, width: int = 1280, height: int = 720, fps: float = 12,
+               orbit_deg: float = 0.0, video: bool = True, stills: bool = True,
+               panel: bool = True, camera: Camera | None = None, ssaa: int = 2,
+               frames_png: bool = False) -> dict:
+    """Render a simulation output folder. Returns the written paths:
+
+    ``video`` (OUT/animation.mp4 or None), ``frames`` (PNG frames in OUT/frames/, written
+    when ``frames_png`` or when MP4 is impossible), ``stills`` (OUT/still_*.png at the
+    panel's stages), ``panel`` (OUT/panel.png or None), ``video_error`` (None, or why
+    there is no MP4 and how to get one), ``frame_count``.
+
+    Frames go through all snapshots in time order, each labelled with its drying
+    hour; the camera is framed from the body's rest bounds (or ``camera``) and turns
+    by ``orbit_deg`` about the vertical over the whole animation.
+    """
+    out_dir = Path(out_dir)
+    snaps = list_snapshots(out_dir)
+    if not snaps:
+        raise FileNotFoundError(f"no snapshots in {out_dir / 'snapshots'}")
+    rr = RunRenderer(out_dir, width=width, height=height, camera=camera, ssaa=ssaa)
+    scene = rr.scene or _snapshot_scene(snaps[0].path)
+    result = {"video": None, "frames": [], "stills": [], "panel": None, "video_error": None,
+              "frame_count": len(snaps)}
+
+    writer = None
+    if video:
+        try:
+            writer = render.io.Mp4Writer(out_dir / "animation.mp4", fps=fps)
+        except render.FFmpegUnavailable as exc:
+            result["video_error"] = (f"{exc}. PNG frames were written to {out_dir / 'frames'} "
+                                     "instead; after installing, rerun the render to get MP4.")
+    write_frames = frames_png or (video and writer is None)
+    if write_frames:
+        (out_dir / "frames").mkdir(exist_ok=True)
+    try:
+        n = len(snaps)
+        for k, snap in enumerate(snaps):
+            orbit = orbit_deg * (k / (n - 1) if n > 1 else 0.0)
+            rgb = rr.render(snap.path, orbit_deg=orbit)
+            if writer is not None:
+                writer.append(rgb)
+            if write_frames:
+                result["frames"].append(render.write_png(out_dir / "frames" / f"frame_{k:05d}.png", rgb))
+    finally:
+        if writer is not None:
+            writer.close()
+            result["video"] = str(writer.path)
+
+    stages = select_stages(out_dir, snaps, scene) if (stills or panel) else []
+    if stills:
+        for name, snap in stages:
+            rgb = rr.render(snap.path)
+            tag = name.replace(" ", "").replace(".", "p")
+            result["stills"].append(render.write_png(out_dir / f"still_{tag}.png", rgb))
+    if panel and stages:
+        tiles = []
+        tw, th = _even(width // 2), _even(height // 2)
+        for name, snap in stages:
+            # cube stages are named by their target hour: show the snapshot's own hour
+            label = hour_label(snap.time_h) if name.endswith(" h") else f"{name}, {hour_label(snap.time_h)}"
+            tiles.append(rr.render(snap.path, label=label, width=tw, height=th))
+        gap = np.full((th, max(2, tw // 80), 3), 255, np.uint8)
+        row = [tiles[0]]
+        for t in tiles[1:]:
+            row += [gap, t]
+        result["panel"] = render.write_png(out_dir / "panel.png", np.concatenate(row, axis=1))
+    return result
+
+
+def _even(n: int) -> int:
+    return max(2, n - n % 2)
+
+
+def _snapshot_scene(path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return parse_scene(z["scene"]) if "scene" in z.files else {}
+
+
+def main(argv=None) -> dict:
+    """``python -m tacrack.animate OUT [--width ...]``: render an output folder."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m tacrack.animate", description=render_run.__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out_dir")
+    p.add_argument("--width", type=int, default=1280)
+    p.add_argument("--height", type=int, default=720)
+    p.add_argument("--fps", type=float, default=12)
+    p.add_argument("--orbit", type=float, default=0.0, dest="orbit_deg",
+                   help="degrees the camera turns about the vertical over the animation")
+    p.add_argument("--ssaa", type=int, default=2, help="samples per pixel per axis")
+    p.add_argument("--no-video", dest="video", action="store_false")
+    p.add_argument("--no-stills", dest="stills", action="store_false")
+    p.add_argument("--no-panel", dest="panel", action="store_false")
+    p.add_argument("--frames", dest="frames_png", action="store_true",
+                   help="also write every frame as PNG into OUT/frames/")
+    args = p.parse_args(argv)
+    import taichi as ti
+    ti.init(arch=ti.cpu, offline_cache=True, log_level=ti.WARN)
+    kw = vars(args)
+    result = render_run(kw.pop("out_dir"), **kw)
+    if result["video_error"]:
+        print(result["video_error"])
+    print(json.dumps({k: v for k, v in result.items() if k != "frames"}, indent=1))
+    return result
+
+
+if __name__ == "__main__":
+    main()
