@@ -156,7 +156,7 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
     right = ti.Vector([prm[3], prm[4], prm[5]], dt=ti.f64)
     up = ti.Vector([prm[6], prm[7], prm[8]], dt=ti.f64)
     fwd = ti.Vector([prm[9], prm[10], prm[11]], dt=ti.f64)
-    focal = prm[12]
+    inv_focal = 1.0 / prm[12]
     ldir = ti.Vector([prm[13], prm[14], prm[15]], dt=ti.f64)
     k_key, k_amb, k_fill = prm[16], prm[17], prm[18]
     bg = ti.Vector([prm[19], prm[20], prm[21]], dt=ti.f64)
@@ -164,9 +164,12 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
     lu = ti.Vector([prm[23], prm[24], prm[25]], dt=ti.f64)
     lv = ti.Vector([prm[26], prm[27], prm[28]], dt=ti.f64)
     u0, v0, tex, soff, sbias = prm[29], prm[30], prm[31], prm[32], prm[33]
+    inv_tex = 1.0 / tex
     st = ti.cast(prm[34], ti.i32)
     ao_on, ax0, ay0, atex = prm[35], prm[36], prm[37], prm[38]
     gz, fall_h, ao_k = prm[39], prm[40], prm[41]
+    inv_atex = 1.0 / atex
+    inv_fall = 1.0 / fall_h
     g_on = prm[42]
     gx0, gx1, gy0, gy1 = prm[43], prm[44], prm[45], prm[46]
     gcol = ti.Vector([prm[47], prm[48], prm[49]], dt=ti.f64)
@@ -182,8 +185,8 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
                 jy = j * ssaa + sy
                 ix = i * ssaa + sx
                 key = keys[jy * ws_i + ix]
-                ray = (fwd + (ti.cast(ix, ti.f64) + 0.5 - 0.5 * ws) / focal * right
-                       + (0.5 * hs - ti.cast(jy, ti.f64) - 0.5) / focal * up)
+                ray = (fwd + ((ti.cast(ix, ti.f64) + 0.5 - 0.5 * ws) * inv_focal) * right
+                       + ((0.5 * hs - ti.cast(jy, ti.f64) - 0.5) * inv_focal) * up)
                 z = inf
                 base = bg
                 n = ti.Vector([0.0, 0.0, 1.0], dt=ti.f64)
@@ -212,8 +215,7 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
                     else:
                         base = gcol
                     p = eye + z * ray
-                    view = eye - p
-                    view = view / ti.max(view.norm(), 1e-30)
+                    view = -ray / ray.norm()  # unit vector from p to the eye
                     if n.dot(view) < 0.0:  # two-sided lighting
                         n = -n
                     ndl = n.dot(ldir)
@@ -221,8 +223,8 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
                     if ndl > 0.0:
                         lit = ti.f64(1.0)
                         if sh_on > 0.0:
-                            fu = (p.dot(lu) - u0) / tex
-                            fv = (p.dot(lv) - v0) / tex
+                            fu = (p.dot(lu) - u0) * inv_tex
+                            fv = (p.dot(lv) - v0) * inv_tex
                             tan_t = ti.min(ti.sqrt(ti.max(1.0 - ndl * ndl, 0.0)) / ndl, 4.0)
                             cu = ti.cast(ti.floor(fu), ti.i32)
                             cv = ti.cast(ti.floor(fv), ti.i32)
@@ -244,11 +246,11 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
                                 lit = tot / 25.0
                     occl = ti.f64(1.0)
                     if ao_on > 0.0:
-                        ax = ti.cast(ti.floor((p[0] - ax0) / atex), ti.i32)
-                        ay = ti.cast(ti.floor((p[1] - ay0) / atex), ti.i32)
+                        ax = ti.cast(ti.floor((p[0] - ax0) * inv_atex), ti.i32)
+                        ay = ti.cast(ti.floor((p[1] - ay0) * inv_atex), ti.i32)
                         if 0 <= ax < amap.shape[1] and 0 <= ay < amap.shape[0]:
                             h = ti.max(p[2] - gz, 0.0)
-                            fall = ti.max(1.0 - h / fall_h, 0.0)
+                            fall = ti.max(1.0 - h * inv_fall, 0.0)
                             occl = 1.0 - ao_k * amap[ay, ax] * fall * fall
                     sky = 0.75 + 0.25 * n[2]
                     shade = (k_amb * sky * occl + k_key * ndl * lit * (0.5 + 0.5 * occl)
@@ -376,6 +378,7 @@ def render_mesh(vertices, triangles, face_colors, camera: Camera, *,
                 int(bool(cull_backfaces)))
 
     prm = np.zeros(50, dtype=np.float64)
+    prm[[31, 38, 40]] = 1.0  # texel sizes and falloff of unused maps: keep reciprocals finite
     prm[0:3], prm[3:6], prm[6:9], prm[9:12], prm[12] = camera.eye, right, up, fwd, f
     prm[13:16], prm[16], prm[17], prm[18] = ldir, key, ambient, fill
     prm[19:22] = background
