@@ -21,6 +21,10 @@ from tacrack.surface import (TABLE_COLOR, lattice_arrays_from_npz, merge_meshes,
 
 CUBE_STAGE_HOURS = (13.0, 17.0, 25.0)
 """the paper's photographs of the cube (MODEL.md section 7)"""
+VIEW_DEFAULT = (-55.0, 28.0)
+"""(azimuth from +x towards +y, elevation) [degrees] of the automatic camera"""
+VIEW_PLATE = (-75.0, 14.0)
+"""the plate's view: nearly side-on, low, so its sag and the table edge show"""
 TABLE_MARGIN = 1.5
 """an infinite table is drawn out to this many body sizes around the body (our choice)"""
 
@@ -104,12 +108,16 @@ class RunRenderer:
     """Renders the snapshots of one output folder with a fixed framing."""
 
     def __init__(self, out_dir, *, width: int = 1280, height: int = 720, camera: Camera | None = None,
-                 ssaa: int = 2, azimuth_deg: float = -55.0, elevation_deg: float = 28.0):
+                 ssaa: int = 2, azimuth_deg: float | None = None, elevation_deg: float | None = None):
         self.out_dir = Path(out_dir)
         self.lattice = lattice_arrays_from_npz(self.out_dir / "lattice.npz")
         self.scene = self.lattice.scene
         self.width, self.height, self.ssaa = int(width), int(height), int(ssaa)
-        self.azimuth_deg, self.elevation_deg = azimuth_deg, elevation_deg
+        # a plate is seen more from the side, so its sag shows; a cube from above a corner
+        plate = str(self.scene.get("name", "")).lower() == "plate"
+        default_view = VIEW_PLATE if plate else VIEW_DEFAULT
+        self.azimuth_deg = default_view[0] if azimuth_deg is None else azimuth_deg
+        self.elevation_deg = default_view[1] if elevation_deg is None else elevation_deg
         self.camera = camera
         self.bounds = body_bounds(self.lattice, self.scene)
         x0, x1, y0, y1, z = table_extent(self.lattice)

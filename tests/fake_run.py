@@ -35,7 +35,8 @@ def write_fake_run(out_dir, *, n: int = 4, size: float = 1.0, times=(0.0, 13.0, 
     h = size / n
     lat = build_box((size, size, size), h, density=1.27)
     cfg = json.dumps({"name": scene, "size": [size] * 3, "cell_size": h})
-    table = np.array([-np.inf, np.inf, -np.inf, np.inf, 0.0])
+    # plate: the table ends at x = 0.6 size, the rest overhangs
+    table = np.array([-np.inf, 0.6 * size if scene == "plate" else np.inf, -np.inf, np.inf, 0.0])
     np.savez(out / "lattice.npz", cell_size=h, node_rest_position=lat.node_position,
              tet_nodes=lat.tet_nodes, tet_springs=lat.tet_springs, tet_faces=lat.tet_faces,
              face_nodes=lat.face_nodes, face_springs=lat.face_springs,
@@ -63,12 +64,14 @@ def write_fake_run(out_dir, *, n: int = 4, size: float = 1.0, times=(0.0, 13.0, 
                                lat.face_springs[lat.face_tet_count == 1].ravel())] = 0.2
         name = f"frame_{k:05d}.npz"
         broken = int((~alive).sum())
+        fragments = 2 if (scene == "plate" and t == t_end) else 1
+        sag = 0.01 * t if broken == 0 else 0.01 * t - 0.05  # fake: sag grows, springs back on break
         np.savez(out / "snapshots" / name, time_h=float(t), node_position=lat.node_position,
                  spring_alive=alive, spring_dryness=dry, spring_surface=surface,
-                 broken_springs=broken, fragments=1, burst=burst, scene=cfg)
+                 broken_springs=broken, fragments=fragments, burst=burst, scene=cfg)
         rows.append(dict(time_h=t, broken_springs=broken, surface_springs=int(surface.sum()),
-                         fragments=1, max_stretch_ratio=1.0, elastic_energy=0.0,
-                         relax_iterations=1, wall_s=0.0, tip_sag_cm=0.0,
+                         fragments=fragments, max_stretch_ratio=1.0, elastic_energy=0.0,
+                         relax_iterations=1, wall_s=0.0, tip_sag_cm=sag,
                          breaks_this_step=0, snapshot=name))
     with open(out / "metrics.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)

@@ -216,3 +216,15 @@ def test_cube_stages_pick_snapshot_at_or_before_13_17_25(tmp_path):
     snaps = list_snapshots(out)
     stages = select_stages(out, snaps, {"name": "cube"})
     assert [s.time_h for _, s in stages] == [10.0, 14.0, 18.0]
+
+
+def test_plate_stages_sagging_cracking_broken(tmp_path):
+    # fake plate: no break before 13 h (sag grows with t), a crack growing from
+    # 13 h, two fragments at the last snapshot
+    from tacrack.animate import list_snapshots, select_stages
+
+    out = write_fake_run(tmp_path / "run", n=4, times=(0.0, 6.0, 12.0, 13.0, 20.0, 25.0),
+                         scene="plate", burst_at=None)
+    snaps = list_snapshots(out)
+    stages = dict((name, s.time_h) for name, s in select_stages(out, snaps, {"name": "plate"}))
+    assert stages == {"sagging": 12.0, "cracking": 13.0, "broken": 25.0}
