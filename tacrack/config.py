@@ -77,8 +77,8 @@ class SolverConfig:
     """breaks allowed in one drying step; hitting it is reported in the metrics and the log"""
     dt_factor: float = 0.5
     """dynamic: time step as a fraction of the critical step 2 / omega_max (Gershgorin bound)"""
-    damping: float = 0.0
-    """dynamic: mass-proportional damping rate [1/s]; 0 picks a damping that settles the lowest mode"""
+    damping: float | None = None
+    """dynamic: mass-proportional damping rate [1/s]; None picks one that critically damps the lowest mode"""
     drying_speedup: float = 2.0e4
     """dynamic: drying seconds per simulated second"""
     adaptive_step: bool = True

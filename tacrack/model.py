@@ -37,6 +37,7 @@ class Model:
         self.node_count, self.spring_count = n, s
         h = lattice.cell_size
         self.h_scale = h / clay.stiffness_reference_cell
+        self._t_limit = clay.limit_time()
         self.gravity = clay.gravity if config.gravity else 0.0
         sup = config.support
         self.table_z = 0.0
@@ -133,6 +134,19 @@ class Model:
         self.spring_rest.from_numpy(lattice.spring_rest_length.copy())
         c1 = float(clay.critical_elongation(1.0))
         self.spring_threshold.from_numpy(1.0 + (c1 - 1.0) * (1.0 + spread))
+
+    # --- drying ------------------------------------------------------------------
+    def dry(self, t_now: float, *, incremental: bool):
+        """Update every spring's A, k, L and threshold for drying hour ``t_now``."""
+        clay = self.config.clay
+        a3, a2, a1, _ = clay.shrink_coefficients
+        K.dry_springs(self.spring_nodes, self.x, self.spring_alive, self.spring_surface,
+                      self.spring_exposed_time, self.spring_rest0, self.spring_spread,
+                      self.spring_ratio_a, self.spring_k, self.spring_rest, self.spring_threshold,
+                      t_now, a3, a2, a1, clay.shrink_limit, self._t_limit, clay.stiffness_base,
+                      clay.stiffness_slope, clay.stiffness_offset, clay.elongation_scale,
+                      clay.elongation_width, clay.elongation_offset, self.h_scale,
+                      int(incremental))
 
     # --- helpers used by solvers ---------------------------------------------
     def table_args(self):

@@ -35,7 +35,7 @@ from tacrack.solvers.static import relax
 
 METRIC_FIELDS = ["time_h", "broken_springs", "surface_springs", "fragments", "max_stretch_ratio",
                  "elastic_energy", "relax_iterations", "cg_iterations", "wall_s", "tip_sag_cm",
-                 "breaks_this_step", "break_cap_hit", "snapshot"]
+                 "breaks_this_step", "break_cap_hit", "released_springs", "snapshot"]
 
 
 @dataclass
@@ -52,6 +52,7 @@ class Frame:
     tip_sag_cm: float
     breaks_this_step: int
     break_cap_hit: bool
+    released_springs: int = 0
     snapshot: str = ""
 
     def row(self):
@@ -102,6 +103,7 @@ class Simulation:
         m.spring_surface.from_numpy(self.surface.spring_surface.astype(np.int32))
         self.fixed = m.node_fixed_np.copy()
         self.frozen_nodes = np.zeros(self.lattice.node_count, dtype=bool)
+        self.released_count = 0
         self.t = 0.0
         self.result = RunResult()
         self.wall0 = time.perf_counter()
@@ -153,7 +155,8 @@ class Simulation:
         return dict(
             time_h=self.t, node_position=m.x.to_numpy(), spring_alive=self.surface.spring_alive.copy(),
             spring_dryness=self.config.clay.dryness(a), spring_surface=self.surface.spring_surface.copy(),
-            broken_springs=int((~self.surface.spring_alive).sum()),
+            broken_springs=int((~self.surface.spring_alive).sum()) - self.released_count,
+            released_springs=self.released_count,
             fragments=self.fragment_count(), scene=self.config.to_json())
 
     def fragment_count(self) -> int:
@@ -174,7 +177,8 @@ class Simulation:
             max_stretch_ratio=float(ratio.max()) if len(ratio) else 0.0,
             elastic_energy=m.elastic_energy(), relax_iterations=self._iters[0],
             cg_iterations=self._iters[1], wall_s=round(time.perf_counter() - self.wall0, 3),
-            tip_sag_cm=sag, breaks_this_step=self._breaks_since_frame, break_cap_hit=self._cap_hit)
+            tip_sag_cm=sag, breaks_this_step=self._breaks_since_frame, break_cap_hit=self._cap_hit,
+            released_springs=self.released_count)
         if not np.isfinite(x).all():
             raise RuntimeError(f"non-finite positions at {self.t:.2f} h: frame not written")
         if self.out_dir is not None:
@@ -192,14 +196,7 @@ class Simulation:
 
     # --- physics steps -----------------------------------------------------------
     def dry(self, t_now: float):
-        m, clay = self.model, self.config.clay
-        a3, a2, a1, _ = clay.shrink_coefficients
-        K.dry_springs(m.spring_nodes, m.x, m.spring_alive, m.spring_surface, m.spring_exposed_time,
-                      m.spring_rest0, m.spring_spread, m.spring_ratio_a, m.spring_k, m.spring_rest,
-                      m.spring_threshold, t_now, a3, a2, a1, clay.shrink_limit, clay.limit_time(),
-                      clay.stiffness_base, clay.stiffness_slope, clay.stiffness_offset,
-                      clay.elongation_scale, clay.elongation_width, clay.elongation_offset,
-                      m.h_scale, int(self.config.drying.stiffness_law == "incremental"))
+        self.model.dry(t_now, incremental=self.config.drying.stiffness_law == "incremental")
 
     def relax(self):
         s = self.config.solver
@@ -212,13 +209,14 @@ class Simulation:
     def break_springs(self, springs: np.ndarray):
         """Break springs for good; newly exposed springs start drying now."""
         m = self.model
-        new_surface = self.surface.break_springs(springs)
+        new_surface, released = self.surface.break_springs(springs)
         clock = self.t if self.config.drying.crack_clock == "own" else 0.0
         self.spring_exposed_time[new_surface] = clock
         m.spring_alive.from_numpy(self.surface.spring_alive.astype(np.int32))
         m.spring_surface.from_numpy(self.surface.spring_surface.astype(np.int32))
         m.spring_exposed_time.from_numpy(self.spring_exposed_time)
         self.result.breaks.append(BreakEvent(self.t, np.asarray(springs, dtype=np.int64)))
+        self.released_count += len(released)
         self._freeze_unsupported()
 
     def _freeze_unsupported(self):
@@ -235,7 +233,11 @@ class Simulation:
             fixed = self.fixed.copy()
             fixed[self.frozen_nodes] = 7
             self.model.set_fixed(fixed)
-            self.log(f"{self.t:.2f} h: froze {int(free.sum())} nodes of pieces without support")
+            labels, sizes = np.unique(lab[free], return_counts=True)
+            big = sizes[sizes >= 8]
+            if len(big):
+                self.log(f"{self.t:.2f} h: {len(big)} piece(s) of {', '.join(map(str, big))} nodes "
+                         f"broke off without support: frozen where they are")
 
     def _over_threshold(self) -> np.ndarray:
         ratio = self.model.spring_ratio.to_numpy()

@@ -3,7 +3,8 @@
 Our definition (the paper gives none for a tet lattice): a tet is intact while
 all 6 of its springs are alive; an exposed triangle is a face of an intact tet
 that no other intact tet shares; a surface spring is an edge of an exposed
-triangle, or an alive spring that no intact tet holds any more. Surface is
+triangle. Springs that no intact tet holds any more are released (see
+``SurfaceState.break_springs``). Surface is
 for good: a spring once exposed keeps drying. Faces lying on the table are
 exposed but dry only if the scene says the base dries.
 
@@ -29,45 +30,76 @@ class SurfaceState:
                            else np.asarray(face_dries, dtype=bool))
         self.spring_alive = np.ones(lattice.spring_count, dtype=bool)
         self.spring_surface = np.zeros(lattice.spring_count, dtype=bool)
+        self.spring_released = np.zeros(lattice.spring_count, dtype=bool)
         self._spring_tet_offset, self._spring_tet = lattice.spring_tets_csr()
+        node = lattice.tet_nodes.ravel()
+        order = np.argsort(node, kind="stable")
+        self._node_tet = np.repeat(np.arange(lattice.tet_count), 4)[order]
+        self._node_tet_offset = np.zeros(lattice.node_count + 1, dtype=np.int64)
+        np.cumsum(np.bincount(node, minlength=lattice.node_count), out=self._node_tet_offset[1:])
         exposed = np.nonzero((self.face_intact_tets == 1) & self.face_dries)[0]
         self.spring_surface[lattice.face_springs[exposed].ravel()] = True
 
-    def break_springs(self, springs: np.ndarray) -> np.ndarray:
-        """Break ``springs`` for good; return the springs that have just become surface."""
+    def break_springs(self, springs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Break ``springs`` for good. Returns (springs that have just become surface,
+        springs released as debris).
+
+        Debris (our choice, so that no mechanism is left for the solver): an intact
+        tet that no longer shares a face with another intact tet hangs by an edge or
+        a vertex and can swing freely; it crumbles (stops being intact). A spring
+        that no intact tet holds any more is a loose strand of nothing and is
+        released: it stops carrying load, like a broken one, but is counted apart."""
         springs = np.unique(np.asarray(springs, dtype=np.int64))
         springs = springs[self.spring_alive[springs]]
+        empty = np.zeros(0, dtype=np.int64)
         if len(springs) == 0:
-            return springs
+            return empty, empty
+        lat = self.lattice
         self.spring_alive[springs] = False
         off, tet = self._spring_tet_offset, self._spring_tet
-        starts, ends = off[springs], off[springs + 1]
-        idx = np.concatenate([np.arange(a, b) for a, b in zip(starts, ends)])
+        idx = np.concatenate([np.arange(off[s], off[s + 1]) for s in springs])
         tets = np.unique(tet[idx])
         tets = tets[self.tet_intact[tets]]
-        self.tet_intact[tets] = False
-        faces = self.lattice.tet_faces[tets].ravel()
-        np.subtract.at(self.face_intact_tets, faces, 1)
-        faces = np.unique(faces)
-        newly_exposed = faces[(self.face_intact_tets[faces] == 1) & self.face_dries[faces]]
-        cand = np.unique(np.concatenate([
-            self.lattice.face_springs[newly_exposed].ravel(),
-            self.lattice.tet_springs[tets].ravel(),  # springs that may have lost their last intact tet
-        ]))
+        changed = []
+        while len(tets):
+            self.tet_intact[tets] = False
+            changed.append(tets)
+            faces = lat.tet_faces[tets].ravel()
+            np.subtract.at(self.face_intact_tets, faces, 1)
+            # intact neighbours (through any node of the changed tets) left without an intact
+            # face neighbour crumble too
+            near = self._tets_near(lat.tet_nodes[tets].ravel())
+            near = near[self.tet_intact[near]]
+            lonely = (self.face_intact_tets[lat.tet_faces[near]] == 1).all(axis=1)
+            tets = near[lonely]
+        changed = np.unique(np.concatenate(changed))
+        cand = np.unique(lat.tet_springs[changed].ravel())
+        cand = cand[self.spring_alive[cand]]
         held = self._held_by_intact_tet(cand)
-        new_surface = np.zeros(len(cand), dtype=bool)
-        new_surface |= np.isin(cand, self.lattice.face_springs[newly_exposed].ravel())
-        new_surface |= ~held
-        new = cand[new_surface & self.spring_alive[cand] & ~self.spring_surface[cand]]
+        released = cand[~held]
+        self.spring_alive[released] = False
+        faces = np.unique(lat.tet_faces[changed].ravel())
+        exposed = faces[(self.face_intact_tets[faces] == 1) & self.face_dries[faces]]
+        fs = np.unique(lat.face_springs[exposed].ravel())
+        new = fs[self.spring_alive[fs] & ~self.spring_surface[fs]]
         self.spring_surface[new] = True
-        return new
+        self.spring_released[released] = True
+        return new, released
+
+    def _tets_near(self, nodes: np.ndarray) -> np.ndarray:
+        nodes = np.unique(nodes)
+        off, tet = self._node_tet_offset, self._node_tet
+        return np.unique(np.concatenate([tet[off[n]:off[n + 1]] for n in nodes]))
 
     def _held_by_intact_tet(self, springs: np.ndarray) -> np.ndarray:
         off, tet = self._spring_tet_offset, self._spring_tet
-        held = np.zeros(len(springs), dtype=bool)
-        for n, s in enumerate(springs):
-            held[n] = self.tet_intact[tet[off[s]:off[s + 1]]].any()
-        return held
+        counts = off[springs + 1] - off[springs]
+        idx = np.concatenate([np.arange(off[s], off[s + 1]) for s in springs]) if len(springs) else np.zeros(0, int)
+        flags = self.tet_intact[tet[idx]].astype(np.int64)
+        seg = np.repeat(np.arange(len(springs)), counts)
+        held = np.zeros(len(springs), dtype=np.int64)
+        np.add.at(held, seg, flags)
+        return held > 0
 
     def exposed_faces(self) -> np.ndarray:
         return np.nonzero(self.face_intact_tets == 1)[0]

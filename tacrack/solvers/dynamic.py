@@ -50,11 +50,12 @@ def default_damping(model: Model) -> float:
 class ExplicitIntegrator:
     """State of a damped explicit run over a model."""
 
-    def __init__(self, model: Model, *, dt_factor: float, damping: float = 0.0,
+    def __init__(self, model: Model, *, dt_factor: float, damping: float | None = None,
                  energy_blowup: float = 1e6):
+        """``damping``: mass-proportional rate [1/s]; None = ``default_damping``, 0 = none."""
         self.model = model
         self.dt_factor = dt_factor
-        self.damping = damping if damping > 0 else default_damping(model)
+        self.damping = default_damping(model) if damping is None else float(damping)
         self.energy_blowup = energy_blowup
         self.dt_crit = critical_step(model)
         self.dt = dt_factor * self.dt_crit

@@ -17,7 +17,9 @@ would remove (not built yet).
 
 Convergence: RMS(net force over free nodes) <= tolerance * RMS(force scale),
 where a node's force scale is the sum of the magnitudes of the spring and
-gravity forces on it (a measure of the forces that must cancel there). If the
+gravity forces on it (a measure of the forces that must cancel there), taken
+as the larger of its value at the start of the relaxation and now (so a
+relaxation towards a stress-free state still has a scale to compare with). If the
 cap on Newton iterations is hit, ``RelaxationError`` says so, with the
 residual reached; nothing silently goes on unconverged.
 """
@@ -54,8 +56,9 @@ def relax(model: Model, *, tolerance: float, max_newton: int = 60, cg_tolerance:
     positions (warm start). Leaves ``model.x`` at rest and the spring geometry current."""
     out = RelaxResult(history=[])
     model.geometry()
-    res, scale = model.forces()
-    scale = max(scale, model.force_scale_floor)
+    res, scale0 = model.forces()
+    scale0 = max(scale0, model.force_scale_floor)
+    scale = scale0
     energy = model.energy()
     rel = res / scale
     out.history.append(rel)
@@ -96,7 +99,7 @@ def relax(model: Model, *, tolerance: float, max_newton: int = 60, cg_tolerance:
         if alpha < 1.0 or not accepted:
             damp = damp_unit * 1e-4 if damp == 0.0 else min(damp * 10.0, damp_unit * 1e4)
         elif damp > 0.0:
-            damp = 0.0 if damp <= damp_unit * 1e-4 else damp * 0.1
+            damp = 0.0 if damp <= damp_unit * 1e-6 else damp * 0.5
         if not accepted:
             model.geometry()
             out.history.append(rel)
@@ -104,7 +107,7 @@ def relax(model: Model, *, tolerance: float, max_newton: int = 60, cg_tolerance:
         model.x.copy_from(model.x_trial)
         energy = e_new
         res, scale = model.forces()
-        scale = max(scale, model.force_scale_floor)
+        scale = max(scale, scale0)
         rel = res / scale
         out.history.append(rel)
     out.residual = rel

@@ -1,0 +1,80 @@
+"""Lattice builder counts (MODEL.md section 2). Reference: combinatorics of an
+nx x ny x nz box of cubes, 5 tets each."""
+import numpy as np
+import pytest
+
+from tacrack.physics.lattice import LatticeError, build_box, build_voxels, tet_signed_volume
+
+RHO = 1.27
+
+
+@pytest.mark.parametrize("n", [(1, 1, 1), (3, 2, 1), (4, 4, 4), (5, 3, 2)])
+def test_box_counts(n):
+    nx, ny, nz = n
+    h = 0.5
+    lat = build_box((nx * h, ny * h, nz * h), h, density=RHO)
+    assert lat.node_count == (nx + 1) * (ny + 1) * (nz + 1)
+    assert lat.tet_count == 5 * nx * ny * nz
+    edges = nx * (ny + 1) * (nz + 1) + (nx + 1) * ny * (nz + 1) + (nx + 1) * (ny + 1) * nz
+    grid_faces = nx * ny * (nz + 1) + nx * (ny + 1) * nz + (nx + 1) * ny * nz
+    assert lat.spring_count == edges + grid_faces  # 12 edges + one diagonal per cube face, shared
+    # no duplicate springs, no zero-length springs, no body diagonal
+    assert len(np.unique(lat.spring_nodes, axis=0)) == lat.spring_count
+    L = lat.spring_rest_length
+    assert np.all(np.isclose(L, h) | np.isclose(L, h * np.sqrt(2)))
+    # every face is shared by one (boundary) or two (interior) tets; the boundary is
+    # two triangles per cube face on the box surface
+    assert set(np.unique(lat.face_tet_count)) <= {1, 2}
+    assert (lat.face_tet_count == 1).sum() == 4 * (nx * ny + ny * nz + nx * nz)
+    counts = np.bincount(lat.tet_faces.ravel(), minlength=lat.face_count)
+    assert np.array_equal(counts, lat.face_tet_count)
+    # positive volumes summing to the box; mass = density x volume
+    vol = tet_signed_volume(lat.node_position, lat.tet_nodes)
+    assert np.all(vol > 0)
+    assert vol.sum() == pytest.approx(nx * ny * nz * h ** 3, rel=1e-12)
+    assert lat.node_mass.sum() == pytest.approx(RHO * nx * ny * nz * h ** 3, rel=1e-12)
+
+
+def test_tet_springs_match_tet_edges():
+    lat = build_box((1.0, 1.0, 1.0), 0.5, density=RHO)
+    for t in range(lat.tet_count):
+        nodes = set(lat.tet_nodes[t])
+        for s in lat.tet_springs[t]:
+            assert set(lat.spring_nodes[s]) <= nodes
+
+
+def test_csr_lists_each_spring_twice_in_order():
+    lat = build_box((1.5, 1.0, 1.0), 0.5, density=RHO)
+    off, nbr, spr = lat.node_springs_csr()
+    assert off[-1] == 2 * lat.spring_count
+    for i in range(lat.node_count):
+        seg = nbr[off[i]:off[i + 1]]
+        assert np.all(np.diff(seg) > 0)
+        for j, s in zip(seg, spr[off[i]:off[i + 1]]):
+            assert set(lat.spring_nodes[s]) == {i, j}
+
+
+def test_voxel_shape_l_block():
+    vox = np.zeros((2, 2, 1), dtype=bool)
+    vox[0, 0, 0] = vox[1, 0, 0] = vox[0, 1, 0] = True
+    lat = build_voxels(vox, 1.0, density=RHO)
+    assert lat.tet_count == 15
+    assert lat.node_mass.sum() == pytest.approx(3 * RHO)
+
+
+@pytest.mark.parametrize("args, msg", [
+    (((0.0, 1, 1), 0.5), "positive"),
+    (((-1, 1, 1), 0.5), "positive"),
+    (((1, 1, 1), -0.5), "positive"),
+    (((1, 1, 1), 0.0), "positive"),
+    (((1, 1, 0.2), 0.5), "larger than the body"),
+    (((1, 1, 1.3), 0.5), "whole number"),
+])
+def test_bad_boxes_are_refused(args, msg):
+    with pytest.raises(LatticeError, match=msg):
+        build_box(*args, density=RHO)
+
+
+def test_empty_shape_refused():
+    with pytest.raises(LatticeError, match="empty"):
+        build_voxels(np.zeros((2, 2, 2), dtype=bool), 0.5, density=RHO)
