@@ -131,7 +131,8 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
            amap: ti.types.ndarray(dtype=ti.f64, ndim=2),
            rgb: ti.types.ndarray(dtype=ti.u8, ndim=1),
            depth_out: ti.types.ndarray(dtype=ti.f32, ndim=1),
-           width: ti.i32, height: ti.i32, ssaa: ti.template(), empty: ti.i64, inf: ti.f64):
+           width: ti.i32, height: ti.i32, ssaa: ti.template(), empty: ti.i64, inf: ti.f64,
+           clear: ti.i32):
     """prm layout (float64):
     0-2 eye, 3-5 right, 6-8 up, 9-11 forward, 12 focal [samples],
     13-15 light direction (unit, towards the light), 16 key strength, 17 ambient,
@@ -144,6 +145,8 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
     keys: (height*ssaa * width*ssaa,), rgb: (height * width * 3,), depth_out:
     (height * width,), all row-major (flat arrays index faster here than 2-D ones).
     ssaa is a template argument (one compiled kernel per value used, 1.5x faster).
+    clear != 0 resets each key to empty after reading it, which leaves the buffer
+    ready for the next frame at no extra pass over memory.
 
     Samples of one pixel that see the same triangle (or the ground) reuse the
     colour shaded at the first of them, as multisampling does: edges keep their
@@ -188,6 +191,8 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
                 jy = j * ssaa + sy
                 ix = i * ssaa + sx
                 key = keys[jy * ws_i + ix]
+                if clear != 0:
+                    keys[jy * ws_i + ix] = empty
                 ray = (fwd + ((ti.cast(ix, ti.f64) + 0.5 - 0.5 * ws) * inv_focal) * right
                        + ((0.5 * hs - ti.cast(jy, ti.f64) - 0.5) * inv_focal) * up)
                 z = inf
@@ -270,7 +275,28 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
         depth_out[pix] = ti.cast(dmin, ti.f32)
 
 
+@ti.kernel
+def _normals(vert: ti.types.ndarray(dtype=ti.f64, ndim=2),
+             tris: ti.types.ndarray(dtype=ti.i32, ndim=2),
+             out: ti.types.ndarray(dtype=ti.f64, ndim=2)):
+    """Unit face normals (counter-clockwise winding); +z for a degenerate triangle."""
+    for t in range(tris.shape[0]):
+        i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
+        a = ti.Vector([vert[i0, 0], vert[i0, 1], vert[i0, 2]], dt=ti.f64)
+        b = ti.Vector([vert[i1, 0], vert[i1, 1], vert[i1, 2]], dt=ti.f64)
+        c = ti.Vector([vert[i2, 0], vert[i2, 1], vert[i2, 2]], dt=ti.f64)
+        n = (b - a).cross(c - a)
+        length = n.norm()
+        if length > 0.0:
+            n = n / length
+        else:
+            n = ti.Vector([0.0, 0.0, 1.0], dt=ti.f64)
+        for k in ti.static(range(3)):
+            out[t, k] = n[k]
+
+
 _scratch: dict = {}
+_clean: set = set()
 
 
 def _buffer(name: str, shape: tuple, dtype) -> np.ndarray:
@@ -279,18 +305,8 @@ def _buffer(name: str, shape: tuple, dtype) -> np.ndarray:
     if buf is None or buf.shape != shape or buf.dtype != dtype:
         buf = np.empty(shape, dtype=dtype)
         _scratch[name] = buf
+        _clean.discard(name)
     return buf
-
-
-def _face_normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    a, b, c = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
-    n = np.cross(b - a, c - a)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    out = np.zeros_like(n)
-    ok = length[:, 0] > 0
-    out[ok] = n[ok] / length[ok]
-    out[~ok] = (0.0, 0.0, 1.0)
-    return out
 
 
 def _ortho_basis(ldir: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -376,7 +392,9 @@ def render_mesh(vertices, triangles, face_colors, camera: Camera, *,
     right, up, fwd = camera.basis()
     f = camera.focal_px(ssaa)
     keys = _buffer("keys", (Hs, Ws), np.int64)
-    keys.fill(_EMPTY)  # numpy fill: ~10x faster here than a Taichi loop over the ndarray
+    if "keys" not in _clean:  # a new buffer, or a frame that did not finish
+        keys.fill(_EMPTY)
+    _clean.discard("keys")
     all_on = np.ones(len(tris), dtype=np.int32)
     if len(tris):
         _raster(_project(v, camera, ssaa), tris, all_on, keys.reshape(-1), Ws, Hs, 1,
@@ -449,9 +467,13 @@ def render_mesh(vertices, triangles, face_colors, camera: Camera, *,
 
     rgb = np.empty(H * W * 3, dtype=np.uint8)
     depth = np.empty(H * W, dtype=np.float32)
-    normals = _face_normals(v, tris) if len(tris) else np.zeros((1, 3))
+    normals = np.empty((max(len(tris), 1), 3), dtype=np.float64)
+    normals[0] = (0.0, 0.0, 1.0)
+    if len(tris):
+        _normals(v, tris, normals)
     _shade(keys.reshape(-1), colors if len(colors) else np.zeros((1, 3)), normals, prm, smap, amap,
-           rgb, depth, W, H, ssaa, _EMPTY, np.inf)
+           rgb, depth, W, H, ssaa, _EMPTY, np.inf, 1)
+    _clean.add("keys")
     return rgb.reshape(H, W, 3), depth.reshape(H, W)
 
 
