@@ -49,7 +49,8 @@ class DryingConfig:
     """xi uniform in [-spread, spread]: threshold 1 + (C(A) - 1)(1 + xi) (our choice; the paper's
     spread is 'given empirically')"""
     hold_sides: bool = False
-    """hold side faces against sideways motion (the infinite-layer test of MODEL.md section 9)"""
+    """the body is a piece of an infinite layer (the test of MODEL.md section 9): its side faces
+    are held against sideways motion and, being cuts through the layer, do not dry"""
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,11 @@ class SceneConfig:
     """apply gravity (980 cm/s^2)"""
     burst_breaks: int = 20
     """a drying step that breaks at least this many springs writes an extra ('burst') frame"""
+    spring_weighting: str = "full"
+    """'full': every spring has the full k (the paper's lattice, on which K was fitted; a finite
+    body reads stiffer than the bulk by about 1.5 / (cubes across), so stiffness changes with
+    resolution); 'shared': a spring's k is scaled by its share of a bulk spring (1/2 on a face,
+    1/4 on an edge of the box), so the body's stiffness is the bulk value at any resolution"""
     x_offset: float = 0.0
     """x of the body's left face [cm] (the plate starts on the table and overhangs its edge)"""
     support: SupportConfig = field(default_factory=SupportConfig)
@@ -142,6 +148,8 @@ class SceneConfig:
             bad(f"crack clock must be 'own' or 'outer', got {d.crack_clock!r}")
         if not (0 <= d.threshold_spread < 1):
             bad(f"threshold spread must be in [0, 1), got {d.threshold_spread}")
+        if self.spring_weighting not in ("full", "shared"):
+            bad(f"spring weighting must be 'full' or 'shared', got {self.spring_weighting!r}")
         if sp.kind not in ("glued", "resting"):
             bad(f"support must be 'glued' or 'resting', got {sp.kind!r}")
         return self

@@ -98,6 +98,7 @@ class Model:
         self.spring_exposed_time = _arr(s)
         self.spring_rest0 = _arr(s)
         self.spring_spread = _arr(s)
+        self.spring_weight = _arr(s)
         self.spring_ratio_a = _arr(s)
         self.spring_k = _arr(s)
         self.spring_rest = _arr(s)
@@ -130,7 +131,9 @@ class Model:
         spread = threshold_spread(s, config.drying.threshold_spread, config.seed)
         self.spring_spread.from_numpy(spread)
         self.spring_ratio_a.from_numpy(np.ones(s))
-        self.spring_k.from_numpy(np.full(s, float(clay.stiffness(1.0, h))))
+        weight = lattice.spring_share() if config.spring_weighting == "shared" else np.ones(s)
+        self.spring_weight.from_numpy(weight)
+        self.spring_k.from_numpy(float(clay.stiffness(1.0, h)) * weight)
         self.spring_rest.from_numpy(lattice.spring_rest_length.copy())
         c1 = float(clay.critical_elongation(1.0))
         self.spring_threshold.from_numpy(1.0 + (c1 - 1.0) * (1.0 + spread))
@@ -142,7 +145,7 @@ class Model:
         a3, a2, a1, _ = clay.shrink_coefficients
         K.dry_springs(self.spring_nodes, self.x, self.spring_alive, self.spring_surface,
                       self.spring_exposed_time, self.spring_rest0, self.spring_spread,
-                      self.spring_ratio_a, self.spring_k, self.spring_rest, self.spring_threshold,
+                      self.spring_weight, self.spring_ratio_a, self.spring_k, self.spring_rest, self.spring_threshold,
                       t_now, a3, a2, a1, clay.shrink_limit, self._t_limit, clay.stiffness_base,
                       clay.stiffness_slope, clay.stiffness_offset, clay.elongation_scale,
                       clay.elongation_width, clay.elongation_offset, self.h_scale,

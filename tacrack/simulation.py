@@ -85,6 +85,17 @@ def face_on_table(lattice: Lattice, x_rest: np.ndarray, table_x_max: float) -> n
     return on[lattice.face_nodes].all(axis=1) & (lattice.face_tet_count == 1)
 
 
+def side_faces(lattice: Lattice, x_rest: np.ndarray) -> np.ndarray:
+    """Boundary faces lying in one of the four vertical side planes of the box."""
+    lo, hi = x_rest.min(axis=0), x_rest.max(axis=0)
+    out = np.zeros(lattice.face_count, dtype=bool)
+    for ax in (0, 1):
+        for v in (lo[ax], hi[ax]):
+            on = np.abs(x_rest[:, ax] - v) < 1e-9
+            out |= on[lattice.face_nodes].all(axis=1)
+    return out & (lattice.face_tet_count == 1)
+
+
 class Simulation:
     """One scene, built once; ``run`` advances it through the drying hours."""
 
@@ -98,6 +109,8 @@ class Simulation:
         dries = np.ones(self.lattice.face_count, dtype=bool)
         if not config.support.base_dries:
             dries &= ~face_on_table(self.lattice, m.x_rest_np, m.table_x_max)
+        if config.drying.hold_sides:
+            dries &= ~side_faces(self.lattice, m.x_rest_np)
         self.surface = SurfaceState(self.lattice, face_dries=dries)
         self.spring_exposed_time = np.zeros(self.lattice.spring_count)
         m.spring_surface.from_numpy(self.surface.spring_surface.astype(np.int32))
@@ -194,6 +207,13 @@ class Simulation:
         self._cap_hit = False
         return frame
 
+    def hold_nodes(self, fixed: np.ndarray):
+        """Replace the held-component bit masks of the nodes (1 = x, 2 = y, 4 = z)."""
+        self.fixed = np.asarray(fixed, dtype=np.int32).copy()
+        f = self.fixed.copy()
+        f[self.frozen_nodes] = 7
+        self.model.set_fixed(f)
+
     # --- physics steps -----------------------------------------------------------
     def dry(self, t_now: float):
         self.model.dry(t_now, incremental=self.config.drying.stiffness_law == "incremental")
@@ -230,9 +250,7 @@ class Simulation:
         free = ~np.isin(lab, supported_labels) & ~self.frozen_nodes
         if free.any():
             self.frozen_nodes |= free
-            fixed = self.fixed.copy()
-            fixed[self.frozen_nodes] = 7
-            self.model.set_fixed(fixed)
+            self.hold_nodes(self.fixed)
             labels, sizes = np.unique(lab[free], return_counts=True)
             big = sizes[sizes >= 8]
             if len(big):

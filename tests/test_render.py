@@ -92,6 +92,10 @@ def test_nearer_of_two_overlapping_triangles_wins(order):
     # reported depth is the view depth of the near plane z = 6 seen from z = 10
     assert depth[24, 32] == pytest.approx(4.0, rel=1e-6)
     assert np.isinf(depth[0, 0])
+    # the visibility buffer is reused between frames: nothing may leak into the next
+    empty, empty_depth = render_mesh(np.zeros((0, 3)), np.zeros((0, 3), int), np.zeros((0, 3)), cam,
+                                     background=(0.0, 1.0, 0.0))
+    assert np.all(empty == [0, 255, 0]) and np.all(np.isinf(empty_depth))
 
 
 def _golden_scene(tmp_path):

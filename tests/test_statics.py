@@ -54,10 +54,10 @@ def test_uniform_shrinkage_contracts_by_A_and_breaks_nothing(law):
     assert ratio.max() == pytest.approx(1.0 / float(model.config.clay.critical_elongation(a)), rel=1e-6)
 
 
-def _stretch_bar(n_long, n_side, h, strain=1e-4):
+def _stretch_bar(n_long, n_side, h, strain=1e-4, weighting="full"):
     """Bar along x held at both ends in x only, one end displaced; returns E and nu."""
     L, W = n_long * h, n_side * h
-    model, lat = box_model((L, W, W), h)
+    model, lat = box_model((L, W, W), h, spring_weighting=weighting)
     x0 = model.x.to_numpy()
     fixed = np.zeros(len(x0), dtype=np.int32)
     left = np.abs(x0[:, 0]) < 1e-9
@@ -82,7 +82,7 @@ def _stretch_bar(n_long, n_side, h, strain=1e-4):
     u = x - x0
     lat_strain = [np.polyfit(x0[mid, c], u[mid, c], 1)[0] for c in (1, 2)]
     nu = -np.mean(lat_strain) / strain
-    k = float(model.spring_k.to_numpy()[0])
+    k = float(model.spring_k.to_numpy().max())  # a bulk spring's k
     return e_mod, nu, k, model, lat
 
 
@@ -118,18 +118,34 @@ def test_bar_shows_the_lattice_young_modulus_and_poisson_ratio():
     assert lo - 0.02 <= nu <= hi + 0.02
 
 
-def test_bar_stiffness_does_not_change_with_resolution():
-    # same bar (4 x 1 x 1 cm) at h and h/2 with k scaled as h: both moduli lie between
-    # the bulk value and the coarse bar's affine bound, so they differ by no more than
-    # that bracket (a few percent, shrinking as h)
+def test_full_weight_bar_converges_to_the_bulk_as_one_over_n():
+    # with every spring at full k (the paper's lattice) the surface excess over the bulk
+    # is a surface-to-volume effect: (E/E_bulk - 1) ~ c / n_side. Doubling the
+    # resolution must halve it; the band [1.6, 2.4] allows the O(1/n^2) edge terms
+    # (the ratio of the affine bounds, computed exactly, is the reference)
     e1, _, k1, _, lat1 = _stretch_bar(8, 2, 0.5)
     e2, _, k2, _, lat2 = _stretch_bar(16, 4, 0.25)
-    assert k2 == pytest.approx(k1 / 2)
-    e_bulk = 1.8 * k1 / 0.5
-    e_aff1, _ = _affine_bound(lat1, k1, 1.0)
-    bracket = e_aff1 / e_bulk - 1
-    assert abs(e2 / e1 - 1) <= bracket
-    assert bracket < 0.5
+    assert k2 == pytest.approx(k1 / 2)  # stiffness scaling k ~ h
+    ex1, ex2 = e1 / (1.8 * k1 / 0.5) - 1, e2 / (1.8 * k2 / 0.25) - 1
+    a1 = _affine_bound(lat1, k1, 1.0)[0] / (1.8 * k1 / 0.5) - 1
+    a2 = _affine_bound(lat2, k2, 1.0)[0] / (1.8 * k2 / 0.25) - 1
+    assert 1.6 <= ex1 / ex2 <= 2.4
+    assert ex1 / ex2 == pytest.approx(a1 / a2, rel=0.1)
+
+
+def test_shared_weight_bar_stiffness_does_not_change_with_resolution():
+    # with springs weighted by their bulk share the lattice is an assembly of identical
+    # cube cells: an affine stretch gives every cell the bulk energy, so E <= E_bulk
+    # (minimum potential energy); the only softening is non-affine relaxation at the
+    # free surface, which the affine bound of the share-weighted bar brackets. Both
+    # resolutions lie in [E_bulk (1 - 3 %), E_bulk]: the same within a few percent.
+    e1, _, k1, _, _ = _stretch_bar(8, 2, 0.5, weighting="shared")
+    e2, _, k2, _, _ = _stretch_bar(16, 4, 0.25, weighting="shared")
+    eb1, eb2 = 1.8 * k1 / 0.5, 1.8 * k2 / 0.25
+    assert eb1 == pytest.approx(eb2)
+    for e, eb in ((e1, eb1), (e2, eb2)):
+        assert 0.97 * eb <= e <= eb * (1 + 1e-6)
+    assert abs(e2 / e1 - 1) < 0.03
 
 
 def test_relaxation_residual_falls_and_reaches_tolerance():

@@ -84,6 +84,17 @@ class Lattice:
     def face_count(self) -> int:
         return len(self.face_nodes)
 
+    def spring_share(self) -> np.ndarray:
+        """Each spring's share of a bulk spring: the cubes that hold it over the cubes
+        that hold such a spring in the bulk (4 for a cube edge, 2 for a face diagonal).
+        1 inside, 1/2 on a face, 1/4 on an edge of a box (cube edges)."""
+        per_cube = np.sort(self.tet_springs.reshape(-1, 30), axis=1)
+        first = np.ones_like(per_cube, dtype=bool)
+        first[:, 1:] = per_cube[:, 1:] != per_cube[:, :-1]
+        count = np.bincount(per_cube[first], minlength=self.spring_count)
+        diagonal = self.spring_rest_length > 1.2 * self.cell_size
+        return count / np.where(diagonal, 2.0, 4.0)
+
     def boundary_faces(self) -> np.ndarray:
         """Indices of faces that belong to exactly one tet."""
         return np.nonzero(self.face_tet_count == 1)[0]

@@ -39,7 +39,7 @@ def _shrink_ratio(age, a3, a2, a1, limit, t_limit):
 @ti.kernel
 def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
                 spring_exposed_time: nd, spring_rest0: nd, spring_spread: nd,
-                spring_ratio_a: nd, spring_k: nd, spring_rest: nd, spring_threshold: nd,
+                spring_weight: nd, spring_ratio_a: nd, spring_k: nd, spring_rest: nd, spring_threshold: nd,
                 t_now: ti.f64, a3: ti.f64, a2: ti.f64, a1: ti.f64, limit: ti.f64,
                 t_limit: ti.f64, k_base: ti.f64, k_slope: ti.f64, k_offset: ti.f64,
                 c_scale: ti.f64, c_width: ti.f64, c_offset: ti.f64, h_scale: ti.f64,
@@ -58,7 +58,7 @@ def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
                 a_new = _shrink_ratio(t_now - spring_exposed_time[s], a3, a2, a1, limit, t_limit)
             a_new = ti.min(a_new, a_old)  # A never rises again
             k_old = spring_k[s]
-            k_new = k_base * (k_slope * a_new + k_offset) * h_scale
+            k_new = k_base * (k_slope * a_new + k_offset) * h_scale * spring_weight[s]
             if incremental != 0:
                 i, j = spring_nodes[s, 0], spring_nodes[s, 1]
                 length = (x[j] - x[i]).norm()

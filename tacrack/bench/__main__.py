@@ -1,0 +1,69 @@
+"""``python -m tacrack.bench``: benchmarks of the solvers (and, via ``render``, the renderer).
+
+Subcommands (``spring`` when none is given); each has ``--quick`` and ``--out``
+(default ``docs/bench/``):
+
+  spring     throughput of the relaxation's inner PCG iteration vs numpy and memory bandwidth
+  accuracy   accuracy-speed sweep of solver settings on the tiny cube and plate
+  stability  explicit step stability map, Gershgorin vs true limit, adaptive and implicit runs
+  scaling    cost of cube runs against resolution n
+  render     renderer frames/s (tacrack.bench.render)
+  all        everything above except render
+"""
+from __future__ import annotations
+
+import sys
+
+COMMANDS = ("spring", "accuracy", "stability", "scaling", "render", "all")
+
+
+def _init_taichi():
+    import taichi as ti
+    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN, offline_cache=True)
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("-h", "--help"):
+        print("usage: python -m tacrack.bench [{" + ",".join(COMMANDS) + "}] [options]")
+        print(__doc__)
+        print("Run 'python -m tacrack.bench SUBCOMMAND --help' for a subcommand's options.")
+        return 0
+    cmd = "spring"
+    if argv and argv[0] in COMMANDS:
+        cmd = argv.pop(0)
+    elif argv and not argv[0].startswith("-"):
+        print(f"unknown benchmark {argv[0]!r}; choose one of: {', '.join(COMMANDS)}",
+              file=sys.stderr)
+        return 2
+    if cmd == "render":
+        from tacrack.bench import render  # lazily: it initialises Taichi itself
+        render.main(argv)
+        return 0
+    if any(a in ("-h", "--help") for a in argv):
+        _dispatch(cmd, argv)  # argparse prints help and exits
+        return 0
+    _init_taichi()
+    _dispatch(cmd, argv)
+    return 0
+
+
+def _dispatch(cmd, argv):
+    if cmd == "all":
+        for sub in ("spring", "stability", "accuracy", "scaling"):
+            print(f"\n===== {sub} =====")
+            _dispatch(sub, argv)
+        return
+    if cmd == "spring":
+        from tacrack.bench import spring as mod
+    elif cmd == "accuracy":
+        from tacrack.bench import accuracy as mod
+    elif cmd == "stability":
+        from tacrack.bench import stability as mod
+    elif cmd == "scaling":
+        from tacrack.bench import scaling as mod
+    mod.main(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,392 @@
+"""Throughput of the relaxation's inner iteration (one block-Jacobi PCG iteration).
+
+One iteration = ``tangent_apply`` (q = K p, gathered per node through the CSR
+adjacency) + ``cg_step`` (u, r, z = P r, two dot products) + ``cg_direction``
+(p = z + beta p), exactly as ``tacrack.solvers.static._pcg`` runs them. It is
+timed on the Model of an n^3-cube lattice (the cube scene, glued base) whose
+springs carry realistic tangent data (positions perturbed by 2 % of h, the
+outer layer dried to 15 h, so ha != 0 and k varies), beside:
+
+- a vectorised numpy implementation of the same iteration (same start vector;
+  agreement after a few iterations is printed, target ~1e-10 relative);
+- a STREAM-like triad (numpy and a Taichi kernel, the better is the machine's
+  bandwidth B); the iteration's compulsory traffic (every array it touches
+  read once, every array it writes written once) over B is the floor;
+- a variant tangent kernel (``--variant``): per-CSR-entry coefficients in f32
+  (neighbour, direction, ha, hb stored in CSR order, no indirection through
+  the spring index), f64 accumulation, and the preconditioner in f32.
+
+Spring updates per second = spring_count * iterations / seconds.
+"""
+
+
+import argparse
+import csv
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import taichi as ti
+
+nd = ti.types.ndarray()
+BLOCK = 512
+
+
+# --- bandwidth ---------------------------------------------------------------------
+@ti.kernel
+def _triad(a: nd, b: nd, c: nd, s: ti.f64):
+    for i in a:
+        a[i] = b[i] + s * c[i]
+
+
+def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
+    """Best-of-``repeats`` triad bandwidth [GB/s] (STREAM convention: 24 bytes/element,
+    write-allocate not counted) for numpy (two passes, counted as one triad, so a
+    lower bound) and a Taichi kernel."""
+    b = np.random.default_rng(0).random(n_elems)
+    c = np.random.default_rng(1).random(n_elems)
+    a = np.empty_like(b)
+    best_np = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        np.multiply(c, 3.0, out=a)
+        np.add(a, b, out=a)
+        best_np = min(best_np, time.perf_counter() - t0)
+    ta, tb, tc = (ti.ndarray(ti.f64, shape=n_elems) for _ in range(3))
+    tb.from_numpy(b)
+    tc.from_numpy(c)
+    _triad(ta, tb, tc, 3.0)
+    ti.sync()
+    best_ti = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _triad(ta, tb, tc, 3.0)
+        ti.sync()
+        best_ti = min(best_ti, time.perf_counter() - t0)
+    check = float(np.max(np.abs(ta.to_numpy() - (b + 3.0 * c))))
+    bytes_ = 24.0 * n_elems
+    return {"numpy_GBps": bytes_ / best_np / 1e9, "taichi_GBps": bytes_ / best_ti / 1e9,
+            "best_GBps": max(bytes_ / best_np, bytes_ / best_ti) / 1e9, "taichi_check": check,
+            "elements": n_elems}
+
+
+# --- the lattice under test ----------------------------------------------------------
+def build_model(n: int, *, seed: int = 0):
+    """The n^3-cube scene's Model with realistic tangent data (see module docstring)."""
+    from tacrack.model import Model
+    from tacrack.physics.lattice import build_box
+    from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+
+    cfg = with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / n)
+    lat = build_box(cfg.size, cfg.cell_size, density=cfg.clay.density)
+    model = Model(lat, cfg)
+    rng = np.random.default_rng(seed)
+    x0 = model.x_rest_np
+    x = x0 + 0.02 * cfg.cell_size * rng.standard_normal(x0.shape) * (model.node_fixed_np != 7)[:, None]
+    model.x.from_numpy(x)
+    lo, hi = x0.min(axis=0), x0.max(axis=0)
+    on_box = ((np.abs(x0 - lo) < 1e-9) | (np.abs(x0 - hi) < 1e-9)).any(axis=1)
+    surf = on_box[lat.spring_nodes].any(axis=1)
+    model.spring_surface.from_numpy(surf.astype(np.int32))
+    model.dry(15.0, incremental=False)
+    model.geometry()
+    return model
+
+
+class NumpyPCG:
+    """The same PCG iteration, vectorised in numpy (per CSR entry, summed per node)."""
+
+    def __init__(self, model):
+        m = model
+        self.off = m.csr_offset.to_numpy().astype(np.int64)
+        self.nbr = m.csr_neighbour.to_numpy().astype(np.int64)
+        spr = m.csr_spring.to_numpy().astype(np.int64)
+        n = m.node_count
+        self.row = np.repeat(np.arange(n), np.diff(self.off))
+        self.d = m.spring_dir.to_numpy()[spr]
+        self.ha = m.spring_ha.to_numpy()[spr]
+        self.hb = m.spring_hb.to_numpy()[spr]
+        self.P = m.precond.to_numpy()
+        fixed = m.node_fixed.to_numpy()
+        self.mask = np.ones((n, 3))
+        for c in range(3):
+            self.mask[(fixed >> c) & 1 == 1, c] = 0.0
+        self.mask[fixed == 7] = 0.0
+        self.starts = self.off[:-1]
+        self.nonempty = np.diff(self.off) > 0
+        # node_diag (contact, anchors) and damp are zero for the glued cube
+        assert m.contact_k == 0.0 and not m.node_anchor_k_np.any()
+
+    def tangent(self, p):
+        dp = p[self.row] - p[self.nbr]
+        ye = self.ha[:, None] * dp + (self.hb * np.einsum("ij,ij->i", self.d, dp))[:, None] * self.d
+        y = np.zeros_like(p)
+        y[self.nonempty] = np.add.reduceat(ye, self.starts[self.nonempty], axis=0)
+        return y * self.mask
+
+    def start(self, r):
+        z = np.einsum("nij,nj->ni", self.P, r)
+        return z, z.copy(), np.zeros_like(r), float(np.sum(r * z))
+
+    def iterate(self, u, r, p, rz):
+        q = self.tangent(p)
+        alpha = rz / float(np.sum(p * q))
+        u += alpha * p
+        r -= alpha * q
+        z = np.einsum("nij,nj->ni", self.P, r)
+        rz_new = float(np.sum(r * z))
+        p *= rz_new / rz
+        p += z
+        return rz_new
+
+
+def taichi_iteration(model, rz):
+    """One PCG iteration with the production kernels; returns the new r.z."""
+    from tacrack.solvers import kernels as K
+    m = model
+    pq = K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed, m.node_anchor_k,
+                         m.csr_offset, m.csr_neighbour, m.csr_spring, m.spring_dir, m.spring_ha,
+                         m.spring_hb, m.partial, *m.table_args(), 0.0)
+    rz_new, _ = K.cg_step(rz / pq, m.cg_u, m.cg_p, m.cg_r, m.cg_q, m.precond, m.cg_z, m.partial)
+    K.cg_direction(rz_new / rz, m.cg_z, m.cg_p)
+    return rz_new
+
+
+def taichi_start(model, r0):
+    from tacrack.solvers import kernels as K
+    m = model
+    K.block_jacobi(m.x, m.node_mass, m.node_fixed, m.node_anchor_k, m.csr_offset, m.csr_spring,
+                   m.spring_dir, m.spring_ha, m.spring_hb, m.precond, *m.table_args(), 0.0)
+    m.cg_r.from_numpy(r0)
+    return K.cg_start(m.cg_r, m.precond, m.cg_z, m.cg_p, m.cg_u, m.partial)
+
+
+def iteration_bytes(model) -> dict:
+    """Compulsory traffic of one iteration [bytes]: each array touched read once, each
+    written array written once (write-allocate not counted, as in STREAM)."""
+    n, s = model.node_count, model.spring_count
+    e = 2 * s
+    v = 24  # one f64 3-vector
+    tangent = (v * n + v * n  # p read, q written
+               + v * n + 8 * n + 4 * n + 8 * n  # x, node_mass, node_fixed, node_anchor_k
+               + 4 * (n + 1) + 4 * e + 4 * e  # csr_offset, csr_neighbour, csr_spring
+               + (v + 8 + 8) * s)  # spring_dir, spring_ha, spring_hb
+    step = 2 * v * n + v * n + 2 * v * n + v * n + 72 * n + v * n  # u rw, p, r rw, q, P, z w
+    direction = v * n + 2 * v * n  # z, p rw
+    return {"tangent": tangent, "cg_step": step, "cg_direction": direction,
+            "total": tangent + step + direction}
+
+
+# --- variant: per-CSR-entry f32 coefficients -----------------------------------------
+@ti.kernel
+def _tangent_f32(p: nd, q: nd, node_fixed: nd, csr_offset: nd, csr_neighbour: nd,
+                 entry_coef: nd, partial: nd) -> ti.f64:
+    """q = K p from per-CSR-entry coefficients (dx, dy, dz, ha, hb) in f32, summed in
+    f64 (the glued cube: no contact, no anchors, no damping term)."""
+    n = p.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            y = ti.Vector([0.0, 0.0, 0.0])
+            fx = node_fixed[i]
+            if fx != 7:
+                pi = p[i]
+                for e in range(csr_offset[i], csr_offset[i + 1]):
+                    dp = pi - p[csr_neighbour[e]]
+                    d = ti.Vector([ti.cast(entry_coef[e, 0], ti.f64), ti.cast(entry_coef[e, 1], ti.f64),
+                                   ti.cast(entry_coef[e, 2], ti.f64)])
+                    y += ti.cast(entry_coef[e, 3], ti.f64) * dp + (ti.cast(entry_coef[e, 4], ti.f64) * d.dot(dp)) * d
+                for c in ti.static(range(3)):
+                    if (fx >> c) & 1:
+                        y[c] = 0.0
+                acc += pi.dot(y)
+            q[i] = y
+        partial[blk, 0] = acc
+    tot = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        tot += partial[blk, 0]
+    return tot
+
+
+@ti.kernel
+def _cg_step_f32(alpha: ti.f64, u: nd, p: nd, r: nd, q: nd, precond32: nd, z: nd,
+                 partial: nd) -> ti.f64:
+    n = r.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            u[i] += alpha * p[i]
+            ri = r[i] - alpha * q[i]
+            r[i] = ri
+            zi = ti.Vector([0.0, 0.0, 0.0])
+            for a in ti.static(range(3)):
+                for b in ti.static(range(3)):
+                    zi[a] += ti.cast(precond32[i, a, b], ti.f64) * ri[b]
+            z[i] = zi
+            acc += ri.dot(zi)
+        partial[blk, 0] = acc
+    tot = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        tot += partial[blk, 0]
+    return tot
+
+
+class VariantF32:
+    def __init__(self, model):
+        m = model
+        spr = m.csr_spring.to_numpy()
+        coef = np.concatenate([m.spring_dir.to_numpy()[spr], m.spring_ha.to_numpy()[spr, None],
+                               m.spring_hb.to_numpy()[spr, None]], axis=1).astype(np.float32)
+        self.coef = ti.ndarray(ti.f32, shape=coef.shape)
+        self.coef.from_numpy(coef)
+        P = m.precond.to_numpy().astype(np.float32)
+        self.P = ti.ndarray(ti.f32, shape=P.shape)
+        self.P.from_numpy(P)
+        self.model = m
+
+    def bytes(self) -> int:
+        m = self.model
+        n, e = m.node_count, 2 * m.spring_count
+        tangent = 48 * n + 4 * n + 4 * (n + 1) + 4 * e + 20 * e
+        step = 48 * n + 24 * n + 48 * n + 24 * n + 36 * n + 24 * n
+        return tangent + step + 72 * n
+
+    def iteration(self, rz):
+        from tacrack.solvers import kernels as K
+        m = self.model
+        pq = _tangent_f32(m.cg_p, m.cg_q, m.node_fixed, m.csr_offset, m.csr_neighbour, self.coef,
+                          m.partial)
+        rz_new = _cg_step_f32(rz / pq, m.cg_u, m.cg_p, m.cg_r, m.cg_q, self.P, m.cg_z, m.partial)
+        K.cg_direction(rz_new / rz, m.cg_z, m.cg_p)
+        return rz_new
+
+
+def _timed(fn, rz, min_iters: int, min_seconds: float):
+    ti.sync()
+    t0 = time.perf_counter()
+    it = 0
+    while it < min_iters or time.perf_counter() - t0 < min_seconds:
+        rz = fn(rz)
+        it += 1
+    ti.sync()
+    return (time.perf_counter() - t0) / it, it
+
+
+def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: bool = True,
+            min_seconds: float = 1.0, numpy_iters: int = 3) -> dict:
+    model = build_model(n)
+    nn, ns = model.node_count, model.spring_count
+    r0 = np.random.default_rng(1).standard_normal((nn, 3)) * (model.node_fixed_np != 7)[:, None]
+    # agreement: a few iterations from the same start, Taichi vs numpy
+    rz = taichi_start(model, r0)
+    ref = NumpyPCG(model)
+    z, p, u, rz_np = ref.start(r0.copy())
+    r = r0.copy()
+    rel_rz = abs(rz - rz_np) / abs(rz_np)
+    for _ in range(check_iters):
+        rz = taichi_iteration(model, rz)
+        rz_np = ref.iterate(u, r, p, rz_np)
+    agree = max(float(np.max(np.abs(model.cg_u.to_numpy() - u)) / np.max(np.abs(u))),
+                float(np.max(np.abs(model.cg_r.to_numpy() - r)) / np.max(np.abs(r))),
+                float(np.max(np.abs(model.cg_p.to_numpy() - p)) / np.max(np.abs(p))), rel_rz)
+    u_check = u.copy()
+    # timing (continue the same iteration; it does not converge in this many steps)
+    t_ti, it_ti = _timed(lambda v: taichi_iteration(model, v), rz, 5, min_seconds)
+    t_np, it_np = _timed(lambda v: ref.iterate(u, r, p, v), rz_np, numpy_iters, 0.0)
+    nbytes = iteration_bytes(model)
+    floor = nbytes["total"] / (bandwidth_GBps * 1e9)
+    row = {"n": n, "nodes": nn, "springs": ns, "taichi_s_per_iter": t_ti, "taichi_iters": it_ti,
+           "taichi_Msprings_per_s": ns / t_ti / 1e6, "numpy_s_per_iter": t_np,
+           "numpy_Msprings_per_s": ns / t_np / 1e6, "speedup_vs_numpy": t_np / t_ti,
+           "agreement_rel": agree, "bytes_per_iter": nbytes["total"],
+           "bytes_per_spring": nbytes["total"] / ns, "floor_s_per_iter": floor,
+           "bandwidth_fraction": floor / t_ti, "floor_Msprings_per_s": ns / floor / 1e6}
+    # per-kernel split of the Taichi iteration
+    from tacrack.solvers import kernels as K
+    m = model
+    t_tan, _ = _timed(lambda v: (K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed,
+                                                 m.node_anchor_k, m.csr_offset, m.csr_neighbour,
+                                                 m.csr_spring, m.spring_dir, m.spring_ha,
+                                                 m.spring_hb, m.partial, *m.table_args(), 0.0), v)[1],
+                      rz, 5, min_seconds / 2)
+    row["tangent_share"] = t_tan / t_ti
+    row["tangent_GBps"] = nbytes["tangent"] / t_tan / 1e9
+    if variant:
+        var = VariantF32(model)
+        rz_v = taichi_start(model, r0)
+        for _ in range(check_iters):
+            rz_v = var.iteration(rz_v)
+        # agreement of the f32 variant with the f64 numpy iteration after check_iters
+        row["variant_agreement_rel"] = float(np.max(np.abs(model.cg_u.to_numpy() - u_check))
+                                             / np.max(np.abs(u_check)))
+        t_v, _ = _timed(var.iteration, rz_v, 5, min_seconds)
+        row["variant_s_per_iter"] = t_v
+        row["variant_Msprings_per_s"] = ns / t_v / 1e6
+        row["variant_bytes_per_iter"] = var.bytes()
+        row["variant_bandwidth_fraction"] = var.bytes() / (bandwidth_GBps * 1e9) / t_v
+    return row
+
+
+COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "numpy_Msprings_per_s",
+           "speedup_vs_numpy", "agreement_rel", "bytes_per_spring", "floor_Msprings_per_s",
+           "bandwidth_fraction", "tangent_share", "tangent_GBps", "variant_Msprings_per_s",
+           "variant_bandwidth_fraction", "variant_agreement_rel", "taichi_s_per_iter",
+           "numpy_s_per_iter", "floor_s_per_iter", "bytes_per_iter", "variant_bytes_per_iter"]
+
+
+def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
+        variant: bool = True) -> dict:
+    bw = stream_triad(1 << (22 if quick else 25), repeats=3 if quick else 5)
+    print(f"STREAM-like triad: numpy {bw['numpy_GBps']:.1f} GB/s (two passes, counted as one), "
+          f"Taichi {bw['taichi_GBps']:.1f} GB/s (max error {bw['taichi_check']:.1e}); "
+          f"bandwidth B = {bw['best_GBps']:.1f} GB/s")
+    rows = []
+    for n in sizes:
+        row = measure(n, bandwidth_GBps=bw["best_GBps"], variant=variant,
+                      min_seconds=0.3 if quick else 2.0, numpy_iters=1 if quick else 3)
+        rows.append(row)
+    print()
+    print("inner PCG iteration (tangent_apply + cg_step + cg_direction), f64, "
+          f"{ti.cfg.cpu_max_num_threads if hasattr(ti.cfg, 'cpu_max_num_threads') else '?'} threads")
+    hdr = (f"{'n':>4} {'springs':>9} {'Taichi M/s':>10} {'numpy M/s':>9} {'ratio':>6} "
+           f"{'agree':>8} {'B/spring':>8} {'floor M/s':>9} {'of floor':>8} {'tangent':>7} "
+           f"{'f32var M/s':>10} {'var agree':>9}")
+    print(hdr)
+    for r in rows:
+        print(f"{r['n']:>4} {r['springs']:>9} {r['taichi_Msprings_per_s']:>10.1f} "
+              f"{r['numpy_Msprings_per_s']:>9.2f} {r['speedup_vs_numpy']:>6.1f} "
+              f"{r['agreement_rel']:>8.1e} {r['bytes_per_spring']:>8.1f} "
+              f"{r['floor_Msprings_per_s']:>9.1f} {r['bandwidth_fraction']:>8.2f} "
+              f"{r['tangent_share']:>7.2f} {r.get('variant_Msprings_per_s', float('nan')):>10.1f} "
+              f"{r.get('variant_agreement_rel', float('nan')):>9.1e}")
+    print("(ratio = Taichi / numpy; of floor = (bytes / B) / measured time; tangent = "
+          "tangent_apply's share of the iteration)")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        name = "spring_quick.csv" if quick else "spring.csv"
+        with open(out / name, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(COLUMNS + ["bandwidth_GBps", "numpy_triad_GBps", "taichi_triad_GBps"])
+            for r in rows:
+                w.writerow([r.get(c, "") for c in COLUMNS]
+                           + [bw["best_GBps"], bw["numpy_GBps"], bw["taichi_GBps"]])
+        print(f"wrote {out / name}")
+    return {"bandwidth": bw, "rows": rows}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m tacrack.bench spring", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=None,
+                    help="cubes per side (default 16 32 64; --quick: 8 16)")
+    ap.add_argument("--quick", action="store_true", help="small sizes, short timings")
+    ap.add_argument("--no-variant", action="store_true", help="skip the f32 per-entry variant")
+    ap.add_argument("--out", type=Path, default=Path("docs/bench"))
+    args = ap.parse_args(argv)
+    sizes = args.sizes or ((8, 16) if args.quick else (16, 32, 64))
+    return run(sizes=sizes, out=args.out, quick=args.quick, variant=not args.no_variant)
