@@ -67,22 +67,73 @@ def dryness_color(dryness, kind=None) -> np.ndarray:
     return c
 
 
+class _Topology:
+    """Per-lattice lookups built once (about 0.3 s for 0.5 M tets), then reused by
+    every frame: the two tets of each face and the tets of each spring."""
+
+    def __init__(self, lattice):
+        tet_faces = np.asarray(lattice.tet_faces)
+        tet_springs = np.asarray(lattice.tet_springs)
+        t = tet_faces.shape[0]
+        f = len(lattice.face_nodes)
+        flat = tet_faces.ravel()
+        order = np.argsort(flat, kind="stable")
+        tet_of = (order // tet_faces.shape[1]).astype(np.int64)
+        count = np.bincount(flat, minlength=f)
+        start = np.zeros(f + 1, dtype=np.int64)
+        np.cumsum(count, out=start[1:])
+        if count.max(initial=0) > 2:
+            raise ValueError("a face is shared by more than two tets")
+        self.face_tets = np.full((f, 2), -1, dtype=np.int64)
+        self.face_tets[:, 0] = np.where(count > 0, tet_of[np.minimum(start[:-1], len(flat) - 1)], -1)
+        two = count == 2
+        self.face_tets[two, 1] = tet_of[start[:-1][two] + 1]
+        s_flat = tet_springs.ravel()
+        s_order = np.argsort(s_flat, kind="stable")
+        self.spring_tet = (s_order // tet_springs.shape[1]).astype(np.int64)
+        s_count = np.bincount(s_flat, minlength=len(lattice.spring_nodes))
+        self.spring_start = np.zeros(len(s_count) + 1, dtype=np.int64)
+        np.cumsum(s_count, out=self.spring_start[1:])
+        self.tet_count = t
+
+
+_topology_cache: list = []  # [(tet_faces array, _Topology)], a few lattices at most
+
+
+def _topology(lattice) -> _Topology:
+    key = lattice.tet_faces
+    for arr, topo in _topology_cache:
+        if arr is key:
+            return topo
+    topo = _Topology(lattice)
+    _topology_cache.append((key, topo))
+    del _topology_cache[:-4]
+    return topo
+
+
 def intact_tets(lattice, spring_alive) -> np.ndarray:
     """(tet_count,) bool: all 6 springs of the tet alive."""
-    return np.asarray(spring_alive, dtype=bool)[np.asarray(lattice.tet_springs)].all(axis=1)
+    topo = _topology(lattice)
+    intact = np.ones(topo.tet_count, dtype=bool)
+    dead = np.flatnonzero(~np.asarray(spring_alive, dtype=bool))
+    if len(dead):
+        # the tets of each dead spring, through the spring -> tets CSR: O(dead springs)
+        lo, hi = topo.spring_start[dead], topo.spring_start[dead + 1]
+        idx = np.repeat(lo - np.cumsum(np.r_[0, (hi - lo)[:-1]]), hi - lo) + np.arange((hi - lo).sum())
+        intact[topo.spring_tet[idx]] = False
+    return intact
 
 
 def exposed_faces(lattice, spring_alive) -> tuple[np.ndarray, np.ndarray]:
     """(face index, owning intact tet) of every exposed face, sorted by face index."""
-    tet_faces = np.asarray(lattice.tet_faces)
-    intact = np.nonzero(intact_tets(lattice, spring_alive))[0]
-    faces = tet_faces[intact].ravel()
-    owner = np.repeat(intact, tet_faces.shape[1])
-    count = np.bincount(faces, minlength=len(lattice.face_nodes))
-    keep = count[faces] == 1
-    faces, owner = faces[keep], owner[keep]
-    order = np.argsort(faces, kind="stable")
-    return faces[order], owner[order]
+    topo = _topology(lattice)
+    intact = intact_tets(lattice, spring_alive)
+    t0, t1 = topo.face_tets[:, 0], topo.face_tets[:, 1]
+    in0 = intact[t0]  # every face has a first tet
+    in1 = (t1 >= 0) & intact[np.maximum(t1, 0)]
+    faces = np.flatnonzero(in0 != in1)
+    owner = np.where(in0[faces], t0[faces], t1[faces])
+    return faces, owner
 
 
 def surface_mesh(lattice, node_position, spring_alive, spring_dryness, *,
