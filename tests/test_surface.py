@@ -146,3 +146,27 @@ def test_crack_changes_the_image_where_the_crack_is():
     inside = (xx >= x0) & (xx <= x1) & (yy >= y0) & (yy <= y1)
     assert diff.sum() > 50  # the slot is about 0.25 x 0.5 of a face: dozens of pixels
     assert not np.any(diff & ~inside)
+
+
+def test_exposed_faces_match_the_definition_on_random_breaks():
+    # Reference: the definition applied literally (count intact tets per face,
+    # keep faces counted once), against the cached-lookup implementation.
+    from tacrack.surface import exposed_faces
+
+    rng = np.random.default_rng(3)
+    lat = build_box((4.0, 3.0, 2.0), 1.0, density=1.27)
+    for p_dead in (0.0, 0.02, 0.1, 0.3):
+        alive = rng.random(lat.spring_count) >= p_dead
+        intact = alive[lat.tet_springs].all(axis=1)
+        np.testing.assert_array_equal(intact_tets(lat, alive), intact)
+        tets = np.nonzero(intact)[0]
+        faces = lat.tet_faces[tets].ravel()
+        owner = np.repeat(tets, 4)
+        once = np.bincount(faces, minlength=len(lat.face_nodes))[faces] == 1
+        order = np.argsort(faces[once])
+        got_faces, got_owner = exposed_faces(lat, alive)
+        np.testing.assert_array_equal(got_faces, faces[once][order])
+        np.testing.assert_array_equal(got_owner, owner[once][order])
+        # and every exposed surface stays closed and outward: volume of intact tets
+        m = surface_mesh(lat, lat.node_position, alive, np.zeros(lat.spring_count))
+        assert _enclosed_volume(m) == pytest.approx(lat.tet_volume[intact].sum(), rel=1e-12, abs=1e-12)
