@@ -104,20 +104,29 @@ def draw_label(rgb, text: str, *, position: str = "top-left", size: int | None =
                color=(30, 30, 30), box=(255, 255, 255, 170)) -> np.ndarray:
     """A copy of ``rgb`` with ``text`` written in a corner on a translucent box.
 
-    ``size`` is the font height [pixels], default 1/18 of the image height."""
-    img = Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8), "RGB").convert("RGBA")
-    h, w = img.height, img.width
+    ``size`` is the font height [pixels], default 1/18 of the image height.
+    ``position``: "top-left", "top-right", "bottom-left" or "bottom-right"."""
+    out = np.array(rgb, dtype=np.uint8, copy=True)
+    h, w = out.shape[:2]
     size = max(8, int(round(h / 18))) if size is None else int(size)
     font = _font(size)
-    overlay = Image.new("RGBA", img.size, (0, 0, 0, 0))
-    draw = ImageDraw.Draw(overlay)
-    x0, y0, x1, y1 = draw.textbbox((0, 0), text, font=font)
+    x0, y0, x1, y1 = ImageDraw.Draw(Image.new("RGB", (1, 1))).textbbox((0, 0), text, font=font)
     tw, th = x1 - x0, y1 - y0
     pad = max(2, size // 4)
     margin = max(2, size // 2)
-    left = margin if "left" in position else w - margin - tw - 2 * pad
-    top = margin if "top" in position else h - margin - th - 2 * pad
+    bw, bh = tw + 2 * pad, th + 2 * pad
+    left = margin if "left" in position else w - margin - bw
+    top = margin if "top" in position else h - margin - bh
+    # composite only the label's box (a full-frame alpha blend costs ~20 ms at 720p)
+    l0, t0 = max(left, 0), max(top, 0)
+    r0, b0 = min(left + bw + 1, w), min(top + bh + 1, h)
+    if r0 <= l0 or b0 <= t0:
+        return out
+    tile = Image.fromarray(out[t0:b0, l0:r0]).convert("RGBA")
+    overlay = Image.new("RGBA", tile.size, (0, 0, 0, 0))
+    draw = ImageDraw.Draw(overlay)
     if box is not None:
-        draw.rectangle([left, top, left + tw + 2 * pad, top + th + 2 * pad], fill=tuple(box))
-    draw.text((left + pad - x0, top + pad - y0), text, font=font, fill=tuple(color) + (255,))
-    return np.asarray(Image.alpha_composite(img, overlay).convert("RGB"))
+        draw.rectangle([left - l0, top - t0, left - l0 + bw, top - t0 + bh], fill=tuple(box))
+    draw.text((left - l0 + pad - x0, top - t0 + pad - y0), text, font=font, fill=tuple(color) + (255,))
+    out[t0:b0, l0:r0] = np.asarray(Image.alpha_composite(tile, overlay).convert("RGB"))
+    return out
