@@ -347,7 +347,7 @@ def render_mesh(vertices, triangles, face_colors, camera: Camera, *,
                 light_dir=(-0.45, -0.6, 1.0), ambient: float = 0.38, key: float = 0.62,
                 fill: float = 0.12, ssaa: int = 2, background=(0.93, 0.94, 0.96),
                 ground: Ground | None = None, ground_z: float | None = None,
-                shadows: bool = True, shadow_resolution: int = 1024, shadow_softness: float = 1.5,
+                shadows: bool = True, shadow_resolution: int = 768, shadow_softness: float = 1.5,
                 contact_strength: float = 0.55, contact_radius: float | None = None,
                 cull_backfaces: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Render a triangle mesh; returns (rgb uint8 (H, W, 3), depth float32 (H, W)).

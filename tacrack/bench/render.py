@@ -32,13 +32,15 @@ def uv_sphere(radius: float, n_lat: int, n_lon: int, centre=(0.0, 0.0, 0.0)):
     return verts, np.concatenate(tris).astype(np.int32)
 
 
-def _time(fn, frames: int) -> float:
+def _time(fn, frames: int) -> tuple[float, float]:
+    """(frames/s by wall clock, CPU seconds per frame summed over threads).
+    The CPU figure tells a busy machine apart: on 2 free cores wall < CPU."""
     fn()  # warm-up: compiles the kernels (or loads them from the offline cache)
     fn()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(frames):
         fn()
-    return frames / (time.perf_counter() - t0)
+    return frames / (time.perf_counter() - t0), (time.process_time() - c0) / frames
 
 
 def main(argv=None) -> dict:
@@ -80,10 +82,11 @@ def main(argv=None) -> dict:
         def frame(mesh=mesh):
             render_mesh(mesh.vertices, mesh.triangles, mesh.face_color, cam, ssaa=args.ssaa,
                         ground=ground)
-        fps = _time(frame, args.frames)
-        results[name] = {"triangles": int(len(mesh.triangles)), "fps": fps}
+        fps, cpu = _time(frame, args.frames)
+        results[name] = {"triangles": int(len(mesh.triangles)), "fps": fps, "cpu_s_per_frame": cpu}
         print(f"{name:6s} {len(mesh.triangles):8d} triangles  {args.width}x{args.height} "
-              f"ssaa={args.ssaa}: {fps:6.2f} frames/s  ({1000 / fps:6.1f} ms/frame)")
+              f"ssaa={args.ssaa}: {fps:6.2f} frames/s  ({1000 / fps:6.1f} ms/frame wall, "
+              f"{1000 * cpu:6.1f} ms CPU)")
     return results
 
 
