@@ -31,7 +31,7 @@ from tacrack.physics.lattice import Lattice, build_box
 from tacrack.physics.surface_state import SurfaceState, fragments
 from tacrack.solvers import kernels as K
 from tacrack.solvers.dynamic import ExplicitIntegrator
-from tacrack.solvers.static import relax
+from tacrack.solvers.static import RelaxationError, relax
 
 METRIC_FIELDS = ["time_h", "broken_springs", "surface_springs", "fragments", "max_stretch_ratio",
                  "elastic_energy", "relax_iterations", "cg_iterations", "wall_s", "tip_sag_cm",
@@ -117,6 +117,7 @@ class Simulation:
         self.fixed = m.node_fixed_np.copy()
         self.frozen_nodes = np.zeros(self.lattice.node_count, dtype=bool)
         self.released_count = 0
+        self.stall_breaks = 0
         self.t = 0.0
         self.result = RunResult()
         self.wall0 = time.perf_counter()
@@ -219,12 +220,35 @@ class Simulation:
         self.model.dry(t_now, incremental=self.config.drying.stiffness_law == "incremental")
 
     def relax(self):
+        """Bring the lattice to rest. A relaxation that stalls because the lattice is
+        on its way through a large motion (a piece swinging down on a thin ligament)
+        has springs past their threshold in its last iterate: those break, as they
+        would during the swing, and the relaxation resumes (``stall_breaks``). If
+        nothing is past threshold, the error stands."""
         s = self.config.solver
-        r = relax(self.model, tolerance=s.tolerance, max_newton=s.max_newton,
-                  cg_tolerance=s.cg_tolerance, max_cg=s.max_cg)
-        self._iters[0] += r.newton_iterations
-        self._iters[1] += r.cg_iterations
-        return r
+        while True:
+            try:
+                r = relax(self.model, tolerance=s.tolerance, max_newton=s.max_newton,
+                          cg_tolerance=s.cg_tolerance, max_cg=s.max_cg)
+            except RelaxationError as exc:
+                self._iters[0] += exc.newton_iterations
+                self._iters[1] += exc.cg_iterations
+                self.model.geometry()
+                over = np.nonzero(self.model.spring_ratio.to_numpy() > 1.0)[0]
+                if exc.non_finite:
+                    raise
+                if len(over) == 0:
+                    if self._freeze_hinged():
+                        continue
+                    raise
+                self.log(f"{self.t:.2f} h: relaxation stalled in a large motion; "
+                         f"{len(over)} springs past threshold break during it")
+                self.stall_breaks += len(over)
+                self.break_springs(over)
+                continue
+            self._iters[0] += r.newton_iterations
+            self._iters[1] += r.cg_iterations
+            return r
 
     def break_springs(self, springs: np.ndarray):
         """Break springs for good; newly exposed springs start drying now."""
@@ -256,6 +280,34 @@ class Simulation:
             if len(big):
                 self.log(f"{self.t:.2f} h: {len(big)} piece(s) of {', '.join(map(str, big))} nodes "
                          f"broke off without support: frozen where they are")
+
+    def _freeze_hinged(self) -> int:
+        """Freeze pieces that hang by a hinge: face-connected bodies of intact tets that
+        hold no supported node and meet the rest only at edges or vertices. Springs
+        have no bending stiffness, so such a piece is a mechanism (it swings); we
+        freeze it where it is, like a piece without support. Returns nodes frozen."""
+        lat = self.lattice
+        lab = self.surface.tet_pieces()
+        intact = lab >= 0
+        held = (self.fixed == 7) | (self.model.node_anchor_k_np > 0)
+        tet_held = held[lat.tet_nodes].any(axis=1) & intact
+        supported = np.unique(lab[tet_held])
+        loose = intact & ~np.isin(lab, supported)
+        nodes = np.unique(lat.tet_nodes[loose].ravel())
+        nodes = nodes[~self.frozen_nodes[nodes]]
+        if len(nodes) == 0:
+            return 0
+        self.frozen_nodes[nodes] = True
+        self.hold_nodes(self.fixed)
+        self.log(f"{self.t:.2f} h: {len(np.unique(lab[loose]))} piece(s) hanging by a hinge "
+                 f"({len(nodes)} nodes) frozen where they are")
+        return len(nodes)
+
+    def piece_count(self, min_tets: int = 5) -> int:
+        """Face-connected bodies of at least ``min_tets`` intact tets."""
+        lab = self.surface.tet_pieces()
+        _, counts = np.unique(lab[lab >= 0], return_counts=True)
+        return int((counts >= min_tets).sum())
 
     def _over_threshold(self) -> np.ndarray:
         ratio = self.model.spring_ratio.to_numpy()

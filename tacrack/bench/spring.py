@@ -41,17 +41,17 @@ def _triad(a: nd, b: nd, c: nd, s: ti.f64):
 
 
 def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
-    """Best-of-``repeats`` triad bandwidth [GB/s] (STREAM convention: 24 bytes/element,
-    write-allocate not counted) for numpy (two passes, counted as one triad, so a
-    lower bound) and a Taichi kernel."""
+    """Best-of-``repeats`` bandwidth [GB/s] (STREAM convention: 24 bytes/element,
+    write-allocate not counted) of numpy's one-pass ``a = b + c`` (STREAM's Add: numpy
+    has no one-pass triad; a two-pass ``b + s*c`` would move 40 bytes) and of a Taichi
+    triad kernel ``a = b + s c`` over ndarrays."""
     b = np.random.default_rng(0).random(n_elems)
     c = np.random.default_rng(1).random(n_elems)
     a = np.empty_like(b)
     best_np = math.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        np.multiply(c, 3.0, out=a)
-        np.add(a, b, out=a)
+        np.add(b, c, out=a)
         best_np = min(best_np, time.perf_counter() - t0)
     ta, tb, tc = (ti.ndarray(ti.f64, shape=n_elems) for _ in range(3))
     tb.from_numpy(b)
@@ -342,8 +342,8 @@ COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "numpy_Msprings_per
 def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
         variant: bool = True) -> dict:
     bw = stream_triad(1 << (22 if quick else 25), repeats=3 if quick else 5)
-    print(f"STREAM-like triad: numpy {bw['numpy_GBps']:.1f} GB/s (two passes, counted as one), "
-          f"Taichi {bw['taichi_GBps']:.1f} GB/s (max error {bw['taichi_check']:.1e}); "
+    print(f"STREAM-like: numpy add {bw['numpy_GBps']:.1f} GB/s (1 thread), "
+          f"Taichi triad {bw['taichi_GBps']:.1f} GB/s (max error {bw['taichi_check']:.1e}); "
           f"bandwidth B = {bw['best_GBps']:.1f} GB/s")
     rows = []
     for n in sizes:

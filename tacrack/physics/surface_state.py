@@ -31,6 +31,12 @@ class SurfaceState:
         self.spring_alive = np.ones(lattice.spring_count, dtype=bool)
         self.spring_surface = np.zeros(lattice.spring_count, dtype=bool)
         self.spring_released = np.zeros(lattice.spring_count, dtype=bool)
+        # the two tets of every interior face
+        order = np.argsort(lattice.tet_faces.ravel(), kind="stable")
+        face_sorted = lattice.tet_faces.ravel()[order]
+        tet_sorted = np.repeat(np.arange(lattice.tet_count), 4)[order]
+        twin = np.nonzero(face_sorted[1:] == face_sorted[:-1])[0]
+        self._face_pairs = np.stack([tet_sorted[twin], tet_sorted[twin + 1]], axis=1)
         self._spring_tet_offset, self._spring_tet = lattice.spring_tets_csr()
         node = lattice.tet_nodes.ravel()
         order = np.argsort(node, kind="stable")
@@ -100,6 +106,16 @@ class SurfaceState:
         held = np.zeros(len(springs), dtype=np.int64)
         np.add.at(held, seg, flags)
         return held > 0
+
+    def tet_pieces(self) -> np.ndarray:
+        """Label per tet of the face-connected components of intact tets (-1 for broken
+        tets). Tets joined through a shared face move as one body; two such bodies that
+        share only an edge or a vertex are hinged to each other."""
+        lat = self.lattice
+        pair = self._face_pairs
+        both = self.tet_intact[pair[:, 0]] & self.tet_intact[pair[:, 1]]
+        lab = fragments(lat.tet_count, pair, both)
+        return np.where(self.tet_intact, lab, -1)
 
     def exposed_faces(self) -> np.ndarray:
         return np.nonzero(self.face_intact_tets == 1)[0]

@@ -39,6 +39,12 @@ _DEBUG = bool(os.environ.get("TACRACK_DEBUG"))
 class RelaxationError(RuntimeError):
     """The relaxation did not reach its tolerance within its iteration cap."""
 
+    def __init__(self, message, *, newton_iterations=0, cg_iterations=0, non_finite=False):
+        super().__init__(message)
+        self.newton_iterations = newton_iterations
+        self.cg_iterations = cg_iterations
+        self.non_finite = non_finite
+
 
 @dataclass
 class RelaxResult:
@@ -113,12 +119,15 @@ def relax(model: Model, *, tolerance: float, max_newton: int = 60, cg_tolerance:
     out.residual = rel
     if not math.isfinite(rel):
         raise RelaxationError("relaxation produced non-finite forces (the lattice blew up); "
-                              "check the scene's supports and sizes")
+                              "check the scene's supports and sizes",
+                              newton_iterations=out.newton_iterations,
+                              cg_iterations=out.cg_iterations, non_finite=True)
     if rel > tolerance:
         raise RelaxationError(
             f"relaxation did not converge: residual {rel:.3e} > tolerance {tolerance:.1e} after "
             f"{out.newton_iterations} Newton iterations ({out.cg_iterations} CG); raise "
-            f"--max-newton or the tolerance, or check for an unsupported piece")
+            f"--max-newton or the tolerance, or check for an unsupported piece",
+            newton_iterations=out.newton_iterations, cg_iterations=out.cg_iterations)
     return out
 
 
