@@ -141,7 +141,7 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
     31 shadow texel, 32 shadow depth offset, 33 bias [texels], 34 PCF step [texels],
     35 contact on, 36 x0, 37 y0, 38 contact texel, 39 ground z, 40 falloff height,
     41 contact strength, 42 ground plane on, 43-46 its x_min, x_max, y_min, y_max,
-    47-49 its rgb.
+    47-49 its rgb, 50 its height.
     keys: (height*ssaa * width*ssaa,), rgb: (height * width * 3,), depth_out:
     (height * width,), all row-major (flat arrays index faster here than 2-D ones).
     ssaa is a template argument (one compiled kernel per value used, 1.5x faster).
@@ -177,13 +177,16 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
     inv_atex = 1.0 / atex
     inv_fall = 1.0 / fall_h
     g_on = prm[42]
+    gz_plane = prm[50]
     gx0, gx1, gy0, gy1 = prm[43], prm[44], prm[45], prm[46]
     gcol = ti.Vector([prm[47], prm[48], prm[49]], dt=ti.f64)
+    inv_dz = 1.0 / (gz_plane - eye[2])
     for pix in range(width * height):
         j = pix // width
         i = pix - j * width
         acc = ti.Vector([0.0, 0.0, 0.0], dt=ti.f64)
         dmin = inf
+        wmax = ti.f64(0.0)
         last_id = -3
         last_c = bg
         for sy in ti.static(range(ssaa)):  # unrolled: ssaa is a compile-time constant
@@ -204,16 +207,21 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
                     t = ti.cast(key - ((key >> 32) << 32), ti.i32)
                     z = _unpack_depth(key)
                     sid = t
-                if g_on > 0.0 and ray[2] != 0.0:
-                    zg = (gz - eye[2]) / ray[2]
-                    if zg > 0.0 and zg < z:
-                        pg = eye + zg * ray
-                        if gx0 <= pg[0] <= gx1 and gy0 <= pg[1] <= gy1:
-                            z = zg
+                wg = ti.f64(0.0)
+                if g_on > 0.0:
+                    # ground hit at depth zg = 1 / wg with wg = ray_z / (gz - eye_z) linear
+                    # on screen; each test is multiplied through by wg > 0: no division
+                    wg = ray[2] * inv_dz
+                    if wg > 0.0 and wg * z > 1.0:
+                        hx = eye[0] * wg + ray[0]  # hit point x times wg
+                        hy = eye[1] * wg + ray[1]
+                        if gx0 * wg <= hx <= gx1 * wg and gy0 * wg <= hy <= gy1 * wg:
                             sid = -2
                 c = bg
-                if sid != -1:
+                if sid >= 0:
                     dmin = ti.min(dmin, z)
+                elif sid == -2:
+                    wmax = ti.max(wmax, wg)
                 if sid == last_id:
                     c = last_c
                 elif sid != -1:
@@ -222,6 +230,7 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
                         n = ti.Vector([tri_normal[t, 0], tri_normal[t, 1], tri_normal[t, 2]], dt=ti.f64)
                     else:
                         base = gcol
+                        z = 1.0 / wg
                     p = eye + z * ray
                     view = -ray / ray.norm()  # unit vector from p to the eye
                     if n.dot(view) < 0.0:  # two-sided lighting
@@ -270,6 +279,8 @@ def _shade(keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
                 last_c = c
                 acc += c
         acc *= inv_n
+        if wmax > 0.0:
+            dmin = ti.min(dmin, 1.0 / wmax)
         for k in ti.static(range(3)):
             rgb[pix * 3 + k] = ti.cast(ti.floor(ti.min(ti.max(acc[k], 0.0), 1.0) * 255.0 + 0.5), ti.u8)
         depth_out[pix] = ti.cast(dmin, ti.f32)
@@ -400,7 +411,7 @@ def render_mesh(vertices, triangles, face_colors, camera: Camera, *,
         _raster(_project(v, camera, ssaa), tris, all_on, keys.reshape(-1), Ws, Hs, 1,
                 int(bool(cull_backfaces)))
 
-    prm = np.zeros(50, dtype=np.float64)
+    prm = np.zeros(51, dtype=np.float64)
     prm[[31, 38, 40]] = 1.0  # texel sizes and falloff of unused maps: keep reciprocals finite
     prm[0:3], prm[3:6], prm[6:9], prm[9:12], prm[12] = camera.eye, right, up, fwd, f
     prm[13:16], prm[16], prm[17], prm[18] = ldir, key, ambient, fill
@@ -409,6 +420,9 @@ def render_mesh(vertices, triangles, face_colors, camera: Camera, *,
         prm[42] = 1.0
         prm[43:47] = ground.x_min, ground.x_max, ground.y_min, ground.y_max
         prm[47:50] = ground.color
+        prm[50] = ground.z
+        if ground.z == camera.eye[2]:
+            prm[42] = 0.0  # eye in the plane: the table top is seen edge-on
 
     if ground_z is not None and len(tris):
         above = v[:, 2] > ground_z + 1e-9 * (1.0 + abs(ground_z))
