@@ -31,8 +31,10 @@ def omega_max_bound(model: Model) -> float:
 
 
 def critical_step(model: Model) -> float:
-    """Predicted stable limit 2 / omega_max [s] (a lower bound of the true limit)."""
-    return 2.0 / omega_max_bound(model)
+    """Predicted stable limit 2 / omega_max [s] (a lower bound of the true limit);
+    inf when no node is free."""
+    w = omega_max_bound(model)
+    return 2.0 / w if w > 0 else math.inf
 
 
 def default_damping(model: Model) -> float:
@@ -52,7 +54,9 @@ class ExplicitIntegrator:
 
     def __init__(self, model: Model, *, dt_factor: float, damping: float | None = None,
                  energy_blowup: float = 1e6):
-        """``damping``: mass-proportional rate [1/s]; None = ``default_damping``, 0 = none."""
+        """``damping``: mass-proportional rate [1/s]; None = ``default_damping``, 0 = none.
+        ``energy_blowup``: kinetic energy, over the energy scale below, that counts as
+        divergence."""
         self.model = model
         self.dt_factor = dt_factor
         self.damping = default_damping(model) if damping is None else float(damping)
@@ -76,15 +80,20 @@ class ExplicitIntegrator:
     def advance(self, seconds: float, *, hour: float):
         """Integrate for ``seconds`` of simulated time at the current step."""
         m = self.model
-        n = max(1, int(math.ceil(seconds / self.dt)))
+        n = max(1, int(math.ceil(seconds / self.dt))) if math.isfinite(self.dt) else 1
         dt = seconds / n
+        h = m.lattice.cell_size
         for i in range(n):
             m.geometry()
             m.forces()
-            self.kinetic = K.explicit_step(m.x, m.v, m.force, m.node_mass, m.node_fixed, dt,
-                                           self.damping, m.partial)
+            self.kinetic, vmax = K.explicit_step(m.x, m.v, m.force, m.node_mass, m.node_fixed, dt,
+                                                 self.damping, m.partial)
             self.steps += 1
-            if not math.isfinite(self.kinetic) or self.kinetic > self.energy_blowup * self.energy_scale:
+            # divergence: non-finite values, runaway energy, or a node moving more than a
+            # fifth of a cell in one step (nothing physical here moves that fast; an
+            # unstable mode does within a few steps of starting to grow)
+            if (not math.isfinite(self.kinetic) or self.kinetic > self.energy_blowup * self.energy_scale
+                    or vmax * dt > 0.2 * h):
                 raise DivergenceError(
                     f"explicit integration diverged at {hour:.2f} h (step {self.steps}): time step "
                     f"{dt:.3e} s against the predicted limit 2/omega_max = {self.dt_crit:.3e} s "

@@ -148,6 +148,7 @@ class ImplicitIntegrator:
         self.cg_tolerance = cg_tolerance
         self.max_cg = max_cg
         self.x_prev = ti.Vector.ndarray(3, ti.f64, shape=model.node_count)
+        self._length = float(abs(model.x_rest_np).max()) + model.lattice.cell_size
         self.dt_crit = critical_step(model)
         self.dt = dt_factor * self.dt_crit
         self.steps = 0
@@ -216,6 +217,11 @@ class ImplicitIntegrator:
                     break
                 clamp = True
                 m.geometry(clamp=True)
+            # a correction below the positions' rounding error cannot reduce the residual
+            # (tiny steps: the inertial term M u / h^2 amplifies the last bit of x): the
+            # step is converged as far as float64 positions can express
+            if math.sqrt(K.dot_vec(u, u, m.partial) / max(1, m.free_count)) <= 1e-14 * self._length:
+                break
             slope = K.dot_vec(m.force, u, m.partial)
             alpha = 1.0
             # near convergence the decrease of Phi (~ slope) sinks below its rounding error:

@@ -386,28 +386,34 @@ def dot_vec(a: nd, b: nd, partial: nd) -> ti.f64:
 
 @ti.kernel
 def explicit_step(x: nd, v: nd, force: nd, node_mass: nd, node_fixed: nd, dt: ti.f64,
-                  damping: ti.f64, partial: nd) -> ti.f64:
+                  damping: ti.f64, partial: nd) -> vec2:
     """Symplectic Euler with linear (mass-proportional) damping, implicit in the
-    damping term: v <- (v + dt f/m) / (1 + c dt), x <- x + dt v. Returns the
-    kinetic energy after the step [erg] (deterministic sum)."""
+    damping term: v <- (v + dt f/m) / (1 + c dt), x <- x + dt v. Returns (kinetic
+    energy after the step [erg], largest node speed [cm/s]) (deterministic)."""
     n = x.shape[0]
     nb = (n + BLOCK - 1) // BLOCK
     for blk in range(nb):
         acc = 0.0
+        vmax = 0.0
         for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
             if node_fixed[i] != 7:
                 vi = _mask((v[i] + dt * force[i] / node_mass[i]) / (1.0 + damping * dt), node_fixed[i])
                 v[i] = vi
                 x[i] += dt * vi
-                acc += 0.5 * node_mass[i] * vi.dot(vi)
+                v2 = vi.dot(vi)
+                acc += 0.5 * node_mass[i] * v2
+                vmax = ti.max(vmax, v2)
             else:
                 v[i] = ti.Vector([0.0, 0.0, 0.0])
         partial[blk, 0] = acc
-    tot = 0.0
+        partial[blk, 1] = vmax
+    out = ti.Vector([0.0, 0.0])
     ti.loop_config(serialize=True)
     for blk in range(nb):
-        tot += partial[blk, 0]
-    return tot
+        out[0] += partial[blk, 0]
+        out[1] = ti.max(out[1], partial[blk, 1])
+    out[1] = ti.sqrt(out[1])
+    return out
 
 
 @ti.kernel
