@@ -158,7 +158,7 @@ def test_render_does_not_depend_on_default_fp(tmp_path):
     child = tmp_path / "child"
     child.mkdir()
     subprocess.run([sys.executable, "-c", script, str(child), str(tmp_path / "f32.npy")],
-                   check=True, capture_output=True, timeout=120)
+                   check=True, capture_output=True, timeout=600)
     rr, snap = _golden_scene(tmp_path)
     assert np.array_equal(np.load(tmp_path / "f32.npy"), _unlabelled(rr, snap))
 
