@@ -105,6 +105,8 @@ def explicit_growth(m, x_eq, dt, steps, *, damping=0.0, seed=0) -> float:
         m.geometry()
         m.forces()
         ke = K.explicit_step(m.x, m.v, m.force, m.node_mass, m.node_fixed, dt, damping, m.partial)
+        if not isinstance(ke, float):  # newer kernel: (kinetic energy, largest node speed)
+            ke = float(ke[0])
         if not math.isfinite(ke):
             return math.inf
         worst = max(worst, ke / ke0)
@@ -234,9 +236,17 @@ def run(*, out: Path, quick: bool = False):
         dg = r["damped_growth"]
         print(f"{r['integrator']:>10} {r['state']:>9} {r['ratio']:>10g} {r['growth']:>10.3g} "
               f"{(f'{dg:.3g}' if dg != '' else '-'):>10}")
-    runs = drying_runs(6.0 if quick else 25.0)
     out.mkdir(parents=True, exist_ok=True)
     stem = "stability_quick" if quick else "stability"
+    _write(out, stem, limits, rows, {})
+    runs = drying_runs(6.0 if quick else 25.0)
+    _write(out, stem, limits, rows, runs)
+    _plot(rows, limits, runs, out / f"{stem}.png")
+    print(f"wrote {out / (stem + '.png')} and {stem}_limits/map/runs.csv")
+    return {"limits": limits, "map": rows, "runs": runs}
+
+
+def _write(out, stem, limits, rows, runs):
     with open(out / f"{stem}_limits.csv", "w", newline="") as fh:
         keys = sorted({k for r in limits for k in r}, key=lambda k: list(limits[-1]).index(k)
                       if k in limits[-1] else 99)
@@ -253,9 +263,6 @@ def run(*, out: Path, quick: bool = False):
         for label, rec in runs.items():
             for t, dt, dc, ke in rec["trace"]:
                 w.writerow([label, t, dt, dc, ke])
-    _plot(rows, limits, runs, out / f"{stem}.png")
-    print(f"wrote {out / (stem + '.png')} and {stem}_limits/map/runs.csv")
-    return {"limits": limits, "map": rows, "runs": runs}
 
 
 def _plot(rows, limits, runs, path):

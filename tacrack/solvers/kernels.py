@@ -354,6 +354,33 @@ def cg_step(alpha: ti.f64, u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd,
 
 
 @ti.kernel
+def cg_update(alpha: ti.f64, rz_old: ti.f64, u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd,
+              partial: nd) -> ti.f64:
+    """One fused PCG update: u += alpha p; r -= alpha q; z = P r; p = z + (r.z / rz_old) p.
+    Returns r . z (one kernel launch instead of cg_step + cg_direction)."""
+    n = r.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            u[i] += alpha * p[i]
+            ri = r[i] - alpha * q[i]
+            r[i] = ri
+            zi = precond[i] @ ri
+            z[i] = zi
+            acc += ri.dot(zi)
+        partial[blk, 0] = acc
+    rz = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        rz += partial[blk, 0]
+    partial[nb, 1] = rz / rz_old
+    for i in z:
+        p[i] = z[i] + partial[nb, 1] * p[i]
+    return rz
+
+
+@ti.kernel
 def cg_direction(beta: ti.f64, z: nd, p: nd):
     """p = z + beta p."""
     for i in z:

@@ -158,10 +158,9 @@ def _pcg(model: Model, rhs, eta: float, max_cg: int, damp: float):
         if pq <= 0.0:
             return u, it, pq < 0.0  # zero stiffness (a loose node): stop with what we have
         alpha = rz / pq
-        rz_new, _ = K.cg_step(alpha, u, p, r, q, model.precond, z, model.partial)
+        rz_new = K.cg_update(alpha, rz, u, p, r, q, model.precond, z, model.partial)
         it += 1
         if rz_new <= target:
             break
-        K.cg_direction(rz_new / rz, z, p)
         rz = rz_new
     return u, it, False
