@@ -1,0 +1,65 @@
+"""Smoke tests of the benchmarks' quick paths: they must compute real, checkable numbers.
+
+References: the numpy iteration is an independent implementation of the same PCG
+iteration in the same summation order per node, so the two agree to rounding: after 3
+iterations the relative difference is a few 1e-15 (measured 2-4e-15 on 8^3-64^3), and 1e-10
+leaves 5 orders of margin. The f32 variant rounds its coefficients to 2^-24 = 6e-8
+relative, so its iterates differ by O(1e-7) (measured 4-6e-8): bound 1e-5.
+"""
+import csv
+import math
+
+import numpy as np
+
+from tacrack.bench import accuracy, scaling, spring, stability
+
+
+def test_spring_iteration_matches_numpy_and_writes_csv(tmp_path):
+    out = spring.run(sizes=(4, 6), out=tmp_path, quick=True, variant=True)
+    for row in out["rows"]:
+        assert row["agreement_rel"] < 1e-10
+        assert row["variant_agreement_rel"] < 1e-5
+        assert row["taichi_Msprings_per_s"] > 0 and row["numpy_Msprings_per_s"] > 0
+        assert 0 < row["bandwidth_fraction"]
+        # the compulsory traffic is ~125-140 bytes per spring (see spring.iteration_bytes)
+        assert 100 < row["bytes_per_spring"] < 200
+    assert out["bandwidth"]["taichi_check"] == 0.0
+    rows = list(csv.DictReader(open(tmp_path / "spring_quick.csv")))
+    assert [int(r["n"]) for r in rows] == [4, 6]
+    assert all(math.isfinite(float(r["taichi_Msprings_per_s"])) for r in rows)
+
+
+def test_accuracy_metrics_are_zero_against_themselves_and_pareto_is_right():
+    from tacrack.simulation import BreakEvent
+    run = {"breaks": [BreakEvent(11.5, np.array([1, 2])), BreakEvent(12.0, np.array([3]))],
+           "broken": {1, 2, 3}, "first_break_h": 11.5, "x": np.zeros((4, 3)), "size": 4.0,
+           "hours": 14.0}
+    e = accuracy.errors(run, run)
+    assert e == {"onset_err_h": 0.0, "count_l1": 0.0, "jaccard": 0.0, "pos_rms": 0.0}
+    other = dict(run, breaks=[BreakEvent(12.0, np.array([1, 4]))], broken={1, 4},
+                 first_break_h=12.0)
+    e2 = accuracy.errors(other, run)
+    assert e2["onset_err_h"] == 0.5
+    assert e2["jaccard"] == 1 - 1 / 4  # {1} over {1, 2, 3, 4}
+    # broken(t): ref 2 on [11.5, 12), 3 on [12, 14] -> area 1 + 6 = 7; other 0 then 2:
+    # |diff| = 2 * 0.5 + 1 * 2 = 3 -> 3/7 (to the 0.01 h grid's trapezoid error)
+    assert abs(e2["count_l1"] - 3 / 7) < 0.01
+    pts = [(1.0, 0.5), (2.0, 0.2), (3.0, 0.3), (0.5, 0.9)]
+    assert accuracy.pareto(pts) == [3, 0, 1]
+
+
+def test_true_limit_is_at_or_past_the_gershgorin_step():
+    from tacrack.solvers.dynamic import critical_step
+    m = stability._model("wet", 3)
+    ratio = (2.0 / stability.true_omega_max(m)) / critical_step(m)
+    assert ratio >= 1.0
+    # and the explicit integrator is stable just below the true limit, divergent past it
+    x_eq = m.x.to_numpy()
+    dtc = critical_step(m)
+    assert stability.explicit_growth(m, x_eq, 0.97 * ratio * dtc, 1500) < stability.DIVERGED
+    assert stability.explicit_growth(m, x_eq, 1.1 * ratio * dtc, 1500) > stability.DIVERGED
+
+
+def test_scaling_fit_recovers_a_power_law():
+    p, c = scaling.fit([8, 16, 32], [3 * 8 ** 2.5, 3 * 16 ** 2.5, 3 * 32 ** 2.5])
+    assert abs(p - 2.5) < 1e-12 and abs(c - 3) < 1e-9
