@@ -29,7 +29,7 @@ class SupportConfig:
     """the table ends at x = table_x_max [cm] (the plate overhangs it); inf = everywhere"""
     base_dries: bool = False
     """whether faces lying on the table dry (our choice: they do not; the paper is silent)"""
-    contact_stiffness_factor: float = 100.0
+    contact_stiffness_factor: float = 10.0
     """contact/anchor penalty stiffness as a multiple of the dry spring stiffness (resting only)"""
     lift_tolerance: float = 1e-3
     """a node is touching when z <= lift_tolerance * h (resting only)"""

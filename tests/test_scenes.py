@@ -59,12 +59,14 @@ def test_default_plate_sags_cracks_at_the_table_edge_and_breaks():
     sag0 = frames[0].tip_sag_cm
     assert sag0 > 2 * cfg.cell_size
     assert first_break > 1.0
-    # then cracks across its long axis near the table edge: within one plate thickness
-    # of the edge, the breaks span the width and are denser than elsewhere
+    # then cracks across its long axis near the table edge: within half a plate
+    # thickness of the edge (a quarter of the plate's length) the breaks span the
+    # width and are at least twice as dense as over the plate on average
     t_crack = min(t for t, b in alive.items() if b.sum() >= 20)
-    pc = plate_cracks(sim.model.x_rest_np, lat.spring_nodes, alive[t_crack], edge, band=cfg.size[2])
+    band = cfg.size[2] / 2
+    pc = plate_cracks(sim.model.x_rest_np, lat.spring_nodes, alive[t_crack], edge, band=band)
     assert pc.across_fraction >= 0.9
-    band_fraction = 2 * cfg.size[2] / cfg.size[0]
+    band_fraction = 2 * band / cfg.size[0]
     assert pc.breaks_near_edge / (pc.breaks_near_edge + pc.breaks_elsewhere) > 2 * band_fraction
     # and breaks there into two pieces late in the run
     t_two = [f.time_h for f in frames if f.fragments >= 2]

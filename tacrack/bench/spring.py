@@ -315,6 +315,16 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
                                                  m.spring_hb, m.partial, *m.table_args(), 0.0), v)[1],
                       rz, 5, min_seconds / 2)
     row["tangent_share"] = t_tan / t_ti
+    if hasattr(K, "cg_update"):
+        # the production _pcg's current form: tangent_apply + the fused cg_update (2 launches)
+        def fused(v):
+            pq = K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed, m.node_anchor_k,
+                                 m.csr_offset, m.csr_neighbour, m.csr_spring, m.spring_dir,
+                                 m.spring_ha, m.spring_hb, m.partial, *m.table_args(), 0.0)
+            return K.cg_update(v / pq, v, m.cg_u, m.cg_p, m.cg_r, m.cg_q, m.precond, m.cg_z, m.partial)
+        rz_f = taichi_start(model, r0)
+        t_f, _ = _timed(fused, rz_f, 5, min_seconds)
+        row["fused_Msprings_per_s"] = ns / t_f / 1e6
     row["tangent_GBps"] = nbytes["tangent"] / t_tan / 1e9
     if variant:
         var = VariantF32(model)
@@ -332,7 +342,7 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
     return row
 
 
-COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "numpy_Msprings_per_s",
+COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "fused_Msprings_per_s", "numpy_Msprings_per_s",
            "speedup_vs_numpy", "agreement_rel", "bytes_per_spring", "floor_Msprings_per_s",
            "bandwidth_fraction", "tangent_share", "tangent_GBps", "variant_Msprings_per_s",
            "variant_bandwidth_fraction", "variant_agreement_rel", "taichi_s_per_iter",
@@ -355,7 +365,7 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
           f"{ti.cfg.cpu_max_num_threads if hasattr(ti.cfg, 'cpu_max_num_threads') else '?'} threads")
     hdr = (f"{'n':>4} {'springs':>9} {'Taichi M/s':>10} {'numpy M/s':>9} {'ratio':>6} "
            f"{'agree':>8} {'B/spring':>8} {'floor M/s':>9} {'of floor':>8} {'tangent':>7} "
-           f"{'f32var M/s':>10} {'var agree':>9}")
+           f"{'f32var M/s':>10} {'var agree':>9} {'fused M/s':>9}")
     print(hdr)
     for r in rows:
         print(f"{r['n']:>4} {r['springs']:>9} {r['taichi_Msprings_per_s']:>10.1f} "
@@ -363,7 +373,8 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
               f"{r['agreement_rel']:>8.1e} {r['bytes_per_spring']:>8.1f} "
               f"{r['floor_Msprings_per_s']:>9.1f} {r['bandwidth_fraction']:>8.2f} "
               f"{r['tangent_share']:>7.2f} {r.get('variant_Msprings_per_s', float('nan')):>10.1f} "
-              f"{r.get('variant_agreement_rel', float('nan')):>9.1e}")
+              f"{r.get('variant_agreement_rel', float('nan')):>9.1e} "
+              f"{r.get('fused_Msprings_per_s', float('nan')):>9.1f}")
     print("(ratio = Taichi / numpy; of floor = (bytes / B) / measured time; tangent = "
           "tangent_apply's share of the iteration)")
     if out is not None:

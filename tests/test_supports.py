@@ -1,0 +1,43 @@
+"""Supports. References: force balance of a body resting on a penalty table (the
+contact forces carry the weight), and the glued base's held nodes."""
+import numpy as np
+
+from tacrack.physics.lattice import tet_signed_volume
+from tacrack.scenes import get_scene, with_changes
+from tacrack.simulation import Simulation
+
+
+def test_resting_cube_lifts_at_the_corners_and_never_sinks_in():
+    cfg = with_changes(get_scene("cube", "tiny"), hours=14.0, **{"support.kind": "resting"})
+    sim = Simulation(cfg)
+    sim.run()
+    m, lat = sim.model, sim.lattice
+    x = m.x.to_numpy()
+    base = m.x_rest_np[:, 2] < 1e-9
+    weight = lat.node_mass.sum() * cfg.clay.gravity
+    # every node is checked against the table: the contact forces k_c * depth sum to
+    # the weight, so no node can be deeper than weight / k_c
+    assert x[:, 2].min() >= -weight / m.contact_k
+    # the drying skin curls the base up at its corners (MODEL.md section 9: ~1.5 mm),
+    # while its middle stays on the table
+    corner = base & np.isin(m.x_rest_np[:, 0], [0, 4]) & np.isin(m.x_rest_np[:, 1], [0, 4])
+    centre = base & (np.abs(m.x_rest_np[:, 0] - 2) < 1e-9) & (np.abs(m.x_rest_np[:, 1] - 2) < 1e-9)
+    assert x[corner, 2].min() > weight / m.contact_k
+    assert x[centre, 2].max() < weight / m.contact_k
+    # no tet has turned inside out
+    assert (tet_signed_volume(x, lat.tet_nodes) > 0).all()
+
+
+def test_glued_base_holds_and_its_springs_never_break():
+    cfg = with_changes(get_scene("cube", "tiny"), hours=14.0)
+    sim = Simulation(cfg)
+    sim.run()
+    m = sim.model
+    base = m.x_rest_np[:, 2] < 1e-9
+    assert np.array_equal(m.x.to_numpy()[base], m.x_rest_np[base])
+    sn = sim.lattice.spring_nodes
+    both_held = base[sn[:, 0]] & base[sn[:, 1]]
+    assert both_held.sum() > 0
+    broken = sim.result.broken_set()
+    assert len(broken) > 0
+    assert not broken & set(np.nonzero(both_held)[0].tolist())
