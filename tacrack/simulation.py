@@ -371,9 +371,13 @@ class Simulation:
                 on_frame(f)
         dt = cfg.solver.drying_step_h
         next_frame = self.t + cfg.frame_every_h
+        t_start = self.t
+        k = 0
         try:
             while self.t < t_end - 1e-9:
-                t_next = min(self.t + dt, t_end)
+                k += 1
+                # drying hours as start + k dt, rounded: no drift from summing dt
+                t_next = min(round(t_start + k * dt, 9), t_end)
                 breaks = self.step(t_next)
                 if self.t >= next_frame - 1e-9 or self.t >= t_end - 1e-9:
                     f = self.record()
