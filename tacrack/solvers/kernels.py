@@ -17,8 +17,9 @@ components (1 = x, 2 = y, 4 = z; 7 = fully held, e.g. glued to the table).
 
 import taichi as ti
 
-BLOCK = 512
-"""entries per block in deterministic reductions"""
+BLOCK = 16
+"""entries per block in deterministic reductions: small blocks give the CPU backend
+enough parallel tasks to balance (512 ran the tangent product at half the speed)"""
 
 nd = ti.types.ndarray()
 vec2 = ti.types.vector(2, ti.f64)
