@@ -59,13 +59,15 @@ class SolverConfig:
 
     method: str = "static"
     """'static': quasi-static Newton-PCG relaxation after every drying step and break round;
-    'dynamic': damped explicit (symplectic Euler) integration with a drying-clock speed-up"""
-    fracture: str = "batch"
+    'dynamic': damped explicit (symplectic Euler) integration with a drying-clock speed-up;
+    'implicit': backward Euler (Newton-PCG per step), stable far past the explicit limit"""
+    fracture: str = "local"
     """'sequential': break the one spring furthest past its threshold, relax, repeat (the accurate
-    reference); 'batch': break all that exceed, relax, repeat"""
+    reference); 'batch': break all that exceed, relax, repeat; 'local': break the one furthest
+    past in each neighbourhood (no two within one spring of each other), relax, repeat"""
     drying_step_h: float = 0.25
     """drying increment between relaxations [h]"""
-    tolerance: float = 1e-6
+    tolerance: float = 1e-4
     """relaxation ends when RMS(net force) <= tolerance * RMS(force scale); a node's force scale is
     the sum of the magnitudes of the spring and gravity forces acting on it"""
     max_newton: int = 60
@@ -130,10 +132,10 @@ class SceneConfig:
         if not math.isfinite(self.frame_every_h) or self.frame_every_h <= 0:
             bad(f"frame interval must be positive, got {self.frame_every_h}")
         s, d, sp = self.solver, self.drying, self.support
-        if s.method not in ("static", "dynamic"):
-            bad(f"solver method must be 'static' or 'dynamic', got {s.method!r}")
-        if s.fracture not in ("sequential", "batch"):
-            bad(f"fracture policy must be 'sequential' or 'batch', got {s.fracture!r}")
+        if s.method not in ("static", "dynamic", "implicit"):
+            bad(f"solver method must be 'static', 'dynamic' or 'implicit', got {s.method!r}")
+        if s.fracture not in ("sequential", "batch", "local"):
+            bad(f"fracture policy must be 'sequential', 'batch' or 'local', got {s.fracture!r}")
         if not (0 < s.drying_step_h <= 100) or not math.isfinite(s.drying_step_h):
             bad(f"drying step must be in (0, 100] h, got {s.drying_step_h}")
         if not (0 < s.tolerance < 1):

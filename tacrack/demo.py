@@ -72,12 +72,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how a stiffness change acts (MODEL.md section 9)")
     g.add_argument("--spread", type=_nonneg_float, help="threshold spread (0 = none)")
     s = p.add_argument_group("solver")
-    s.add_argument("--solver", choices=("static", "dynamic"), help="quasi-static relaxation or explicit dynamics")
-    s.add_argument("--fracture", choices=("sequential", "batch"), help="break one spring per relaxation, or all past threshold")
+    s.add_argument("--solver", choices=("static", "dynamic", "implicit"),
+                   help="quasi-static relaxation, explicit dynamics or implicit (backward Euler) dynamics")
+    s.add_argument("--fracture", choices=("sequential", "batch", "local"),
+                   help="break one spring per relaxation, all past threshold, or the worst in each neighbourhood")
     s.add_argument("--drying-step", type=_positive(float), help="drying increment [h]")
     s.add_argument("--tolerance", type=_positive(float), help="relaxation tolerance (relative force residual)")
     s.add_argument("--max-newton", type=_positive(int), help="Newton iteration cap per relaxation")
-    s.add_argument("--dt-factor", type=_positive(float), help="dynamic: step as a fraction of 2/omega_max")
+    s.add_argument("--dt-factor", type=_positive(float),
+                   help="dynamic/implicit: step as a multiple of 2/omega_max (explicit: below ~1.78 is stable)")
     s.add_argument("--speedup", type=_positive(float), help="dynamic: drying seconds per simulated second")
     s.add_argument("--arch", default="cpu", choices=ARCHS, help="Taichi backend")
     o = p.add_argument_group("output")

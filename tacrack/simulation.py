@@ -129,6 +129,12 @@ class Simulation:
         if config.solver.method == "dynamic":
             self.integrator = ExplicitIntegrator(m, dt_factor=config.solver.dt_factor,
                                                  damping=config.solver.damping)
+        elif config.solver.method == "implicit":
+            from tacrack.solvers.implicit import ImplicitIntegrator
+            self.integrator = ImplicitIntegrator(m, dt_factor=config.solver.dt_factor,
+                                                 damping=config.solver.damping,
+                                                 tolerance=config.solver.tolerance)
+        self._csr_offset, self._csr_neighbour, _ = self.lattice.node_springs_csr()
         far = m.x_rest_np[:, 0].max()
         self._tip_nodes = np.nonzero(np.abs(m.x_rest_np[:, 0] - far) < 1e-9)[0]
         self.out_dir = Path(out_dir) if out_dir is not None else None
@@ -312,10 +318,34 @@ class Simulation:
     def _over_threshold(self) -> np.ndarray:
         ratio = self.model.spring_ratio.to_numpy()
         over = np.nonzero(ratio > 1.0)[0]
-        if self.config.solver.fracture == "sequential" and len(over) > 1:
+        policy = self.config.solver.fracture
+        if policy == "sequential" and len(over) > 1:
             best = over[np.argmax(ratio[over])]  # ties: the lowest index
             return np.array([best])
+        if policy == "local" and len(over) > 1:
+            return self._local_maxima(over, ratio)
         return over
+
+    def _local_maxima(self, over: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+        """The 'local' policy: of the springs past threshold, break the one furthest past
+        in each neighbourhood at once (greedy, by ratio, ties by index): a spring is
+        taken unless a node of it is within one spring of a spring already taken this
+        round. Far-apart cracks advance together, as in batch; near ones one at a time,
+        as in sequential, so a break can unload its neighbours before they break."""
+        order = over[np.lexsort((over, -ratio[over]))]
+        off, nbr = self._csr_offset, self._csr_neighbour
+        blocked = np.zeros(self.lattice.node_count, dtype=bool)
+        taken = []
+        sn = self.lattice.spring_nodes
+        for s in order:
+            a, b = sn[s]
+            if blocked[a] or blocked[b]:
+                continue
+            taken.append(s)
+            for n in (a, b):
+                blocked[n] = True
+                blocked[nbr[off[n]:off[n + 1]]] = True
+        return np.array(taken, dtype=np.int64)
 
     def step(self, t_next: float) -> int:
         """Advance the drying clock to t_next; returns breaks in this step."""

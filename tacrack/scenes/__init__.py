@@ -22,6 +22,11 @@ from tacrack.config import ConfigError, DryingConfig, SceneConfig, SolverConfig,
 
 PRESETS = ("tiny", "default", "fine")
 
+SOLVER_DEFAULT = SolverConfig(method="static", fracture="local", drying_step_h=0.25, tolerance=1e-4)
+"""Chosen from the accuracy-speed sweep (docs/benchmarks.md): on the tiny cube 10.6x faster
+than the reference (sequential, 0.05 h, 1e-8) with crack onset 0.15 h off and a broken-set
+Jaccard distance of 0.077; batch breaking at the same step over-breaks (Jaccard 0.136)."""
+
 CUBE_SIZE_CM = 4.0
 CUBE_CELLS = {"tiny": 8, "default": 24, "fine": 64}
 """cubes per side of the cube scene"""
@@ -38,7 +43,7 @@ def cube(preset: str = "default") -> SceneConfig:
         frame_every_h=1.0 if preset != "tiny" else 5.0,
         support=SupportConfig(kind="glued", base_dries=False),
         drying=DryingConfig(stiffness_law="incremental", threshold_spread=0.1),
-        solver=SolverConfig(method="static", fracture="batch", drying_step_h=0.25),
+        solver=SOLVER_DEFAULT,
     )
 
 
@@ -50,7 +55,7 @@ def plate(preset: str = "default") -> SceneConfig:
         frame_every_h=1.0 if preset != "tiny" else 5.0,
         support=SupportConfig(kind="glued", table_x_max=PLATE_SIZE_CM[0] / 2, base_dries=False),
         drying=DryingConfig(stiffness_law="incremental", threshold_spread=0.1),
-        solver=SolverConfig(method="static", fracture="batch", drying_step_h=0.25),
+        solver=SOLVER_DEFAULT,
     )
 
 
