@@ -118,6 +118,8 @@ class Simulation:
         self.frozen_nodes = np.zeros(self.lattice.node_count, dtype=bool)
         self.released_count = 0
         self.stall_breaks = 0
+        self.spring_broken = np.zeros(self.lattice.spring_count, dtype=bool)
+        """springs broken past their threshold (released strands not included)"""
         self.t = 0.0
         self.result = RunResult()
         self.wall0 = time.perf_counter()
@@ -265,6 +267,7 @@ class Simulation:
         m.spring_alive.from_numpy(self.surface.spring_alive.astype(np.int32))
         m.spring_surface.from_numpy(self.surface.spring_surface.astype(np.int32))
         m.spring_exposed_time.from_numpy(self.spring_exposed_time)
+        self.spring_broken[np.asarray(springs, dtype=np.int64)] = True
         self.result.breaks.append(BreakEvent(self.t, np.asarray(springs, dtype=np.int64)))
         self.released_count += len(released)
         self._freeze_unsupported()

@@ -16,7 +16,7 @@ def _one_cube(policy):
     return Simulation(cfg)
 
 
-@pytest.mark.parametrize("policy", ["sequential", "batch"])
+@pytest.mark.parametrize("policy", ["sequential", "batch", "local"])
 def test_springs_stretched_past_threshold_break_and_carry_no_force(policy):
     sim = _one_cube(policy)
     m = sim.model
@@ -40,8 +40,16 @@ def test_springs_stretched_past_threshold_break_and_carry_no_force(policy):
     if policy == "sequential":
         assert sim.result.breaks[0].springs.tolist() == [first_pick]
         assert all(len(ev.springs) == 1 for ev in sim.result.breaks)
-    else:
+    elif policy == "batch":
         assert set(sim.result.breaks[0].springs.tolist()) == set(over.tolist())
+    else:  # local: the worst first, then only springs at least one spring apart
+        first = sim.result.breaks[0].springs.tolist()
+        assert first[0] == first_pick
+        lat = sim.lattice
+        off, nbr, _ = lat.node_springs_csr()
+        near = {a for s in first[:1] for n in lat.spring_nodes[s] for a in [n, *nbr[off[n]:off[n + 1]]]}
+        for s in first[1:]:
+            assert not set(lat.spring_nodes[s].tolist()) & near
     # every spring joining the top face to the base has broken: nothing holds the top
     # face down any more, so no spring carries force and the lattice stores no energy
     assert np.all(m.spring_tension.to_numpy()[broken] == 0.0)

@@ -13,31 +13,31 @@ from tacrack.simulation import Simulation
 
 def _run_keeping_alive(cfg):
     sim = Simulation(cfg)
-    alive = {}
-    sim.run(on_frame=lambda f: alive.__setitem__(f.time_h, ~sim.surface.spring_alive.copy()))
-    return sim, alive
+    broken = {}
+    sim.run(on_frame=lambda f: broken.__setitem__(f.time_h, sim.spring_broken.copy()))
+    return sim, broken
 
 
 def test_tiny_cube_cracks_only_at_the_foot_of_its_sides():
     # at 8 cubes a side the dried skin is too thick to crack on free faces (MODEL.md
     # section 9: 37 breaks at n = 8, all at the foot); this pins that behaviour
     cfg = get_scene("cube", "tiny")
-    sim, alive = _run_keeping_alive(cfg)
+    sim, broken = _run_keeping_alive(cfg)
     lat = sim.lattice
-    c = cube_cracks(sim.model.x_rest_np, lat.spring_nodes, alive[25.0], lat.cell_size)
-    assert 10 <= sum(alive[25.0]) <= 200
+    c = cube_cracks(sim.model.x_rest_np, lat.spring_nodes, broken[25.0], lat.cell_size)
+    assert 10 <= sum(broken[25.0]) <= 200
     assert c.top_face_breaks == 0
 
 
 @pytest.mark.slow
 def test_default_cube_cracks_free_faces_and_rises_from_the_bottom():
     cfg = get_scene("cube", "default")
-    sim, alive = _run_keeping_alive(cfg)
+    sim, broken = _run_keeping_alive(cfg)
     lat = sim.lattice
-    counts = {t: int(alive[t].sum()) for t in (13.0, 17.0, 25.0)}
+    counts = {t: int(broken[t].sum()) for t in (13.0, 17.0, 25.0)}
     # cracks grow with time (the paper's photos at 13, 17, 25 h)
     assert 0 < counts[13.0] < counts[17.0] < counts[25.0]
-    c = cube_cracks(sim.model.x_rest_np, lat.spring_nodes, alive[25.0], lat.cell_size)
+    c = cube_cracks(sim.model.x_rest_np, lat.spring_nodes, broken[25.0], lat.cell_size)
     # cracks across the free faces: on the top face and on the sides above the foot
     assert c.top_face_breaks >= 20
     assert c.side_breaks_above_foot >= 20
@@ -49,8 +49,8 @@ def test_default_cube_cracks_free_faces_and_rises_from_the_bottom():
 def test_default_plate_sags_cracks_at_the_table_edge_and_breaks():
     cfg = get_scene("plate", "default")
     sim = Simulation(cfg)
-    alive = {}
-    sim.run(on_frame=lambda f: alive.__setitem__(f.time_h, ~sim.surface.spring_alive.copy()))
+    broken = {}
+    sim.run(on_frame=lambda f: broken.__setitem__(f.time_h, sim.spring_broken.copy()))
     frames = sim.result.frames
     lat = sim.lattice
     edge = cfg.support.table_x_max
@@ -62,9 +62,9 @@ def test_default_plate_sags_cracks_at_the_table_edge_and_breaks():
     # then cracks across its long axis near the table edge: within half a plate
     # thickness of the edge (a quarter of the plate's length) the breaks span the
     # width and are at least twice as dense as over the plate on average
-    t_crack = min(t for t, b in alive.items() if b.sum() >= 20)
+    t_crack = min(t for t, b in broken.items() if b.sum() >= 20)
     band = cfg.size[2] / 2
-    pc = plate_cracks(sim.model.x_rest_np, lat.spring_nodes, alive[t_crack], edge, band=band)
+    pc = plate_cracks(sim.model.x_rest_np, lat.spring_nodes, broken[t_crack], edge, band=band)
     assert pc.across_fraction >= 0.9
     band_fraction = 2 * band / cfg.size[0]
     assert pc.breaks_near_edge / (pc.breaks_near_edge + pc.breaks_elsewhere) > 2 * band_fraction

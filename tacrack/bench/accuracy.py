@@ -57,7 +57,11 @@ def sweep(quick: bool = False) -> list[Setting]:
     if quick:
         return [Setting("batch 0.25h 1e-6"), Setting("seq 0.25h 1e-6", fracture="sequential"),
                 Setting("batch 1h 1e-4", step_h=1.0, tolerance=1e-4)]
-    s = [Setting("batch 0.25h 1e-6 (current)")]
+    s = [Setting("local 0.25h 1e-4 (default)", fracture="local", tolerance=1e-4),
+         Setting("local 0.25h 1e-6", fracture="local"),
+         Setting("local 0.1h 1e-4", fracture="local", step_h=0.1, tolerance=1e-4),
+         Setting("local 0.5h 1e-4", fracture="local", step_h=0.5, tolerance=1e-4),
+         Setting("batch 0.25h 1e-6 (old default)")]
     for tol in (1e-4, 1e-5, 1e-7, 1e-8):
         s.append(Setting(f"batch 0.25h {tol:.0e}", tolerance=tol))
     for step in (0.05, 0.1, 0.5, 1.0):
@@ -152,7 +156,11 @@ def choose_default(rows):
     plate = {r["setting"]: r for r in rows if r["scene"] == "plate"}
 
     def ok(r):
-        return r["speedup_vs_ref"] >= 10 and r["onset_err_h"] < r["step_h"] and r["jaccard"] < 0.1
+        # sequential breaking is excluded from the default: one solve per break, and the
+        # breaks grow as n^4 (docs/benchmarks.md, scaling), so the tiny scene's speed-up
+        # does not carry over (the default cube breaks ~2400 springs)
+        return (r["speedup_vs_ref"] >= 10 and r["onset_err_h"] < r["step_h"] and r["jaccard"] < 0.1
+                and r["fracture"] != "sequential")
 
     good = [r for r in cube if ok(r)]
     both = [r for r in good if r["setting"] in plate and plate[r["setting"]]["jaccard"] < 0.1
