@@ -19,45 +19,93 @@ class CubeCracks:
     side_breaks_above_foot: int
     """side-face breaks wholly above the lowest quarter of the height"""
     rise_fraction: float
-    """height reached by the tallest side crack that starts at the foot (z <= h), over the height"""
+    """height reached by the tallest side crack that starts at the bottom row of cells, over the height"""
     rising_cracks: int
-    """side cracks that start at the foot and reach a quarter of the height"""
+    """side cracks that start at the bottom row and reach a quarter of the height"""
 
 
 def _on_plane(x, axis, value, tol):
     return np.abs(x[:, axis] - value) < tol
 
 
+def _components_8(mask: np.ndarray) -> list[np.ndarray]:
+    """8-connected components of a 2-D boolean array, as arrays of (row, col)."""
+    seen = np.zeros_like(mask, dtype=bool)
+    out = []
+    rows, cols = mask.shape
+    for r0, c0 in zip(*np.nonzero(mask)):
+        if seen[r0, c0]:
+            continue
+        stack, comp = [(r0, c0)], []
+        seen[r0, c0] = True
+        while stack:
+            r, c = stack.pop()
+            comp.append((r, c))
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < rows and 0 <= cc < cols and mask[rr, cc] and not seen[rr, cc]:
+                        seen[rr, cc] = True
+                        stack.append((rr, cc))
+        out.append(np.array(comp))
+    return out
+
+
+def side_crack_map(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
+                   cell_size: float, axis: int, value: float) -> np.ndarray:
+    """Cracked cells of one vertical side face (the plane x[axis] = value): a boolean
+    (height cells, width cells) map, a cell being cracked when a broken spring lies in
+    it (a face diagonal, or an edge on its border)."""
+    tol = 1e-6 * cell_size
+    lo = x_rest.min(axis=0)
+    other = 1 - axis
+    on = np.abs(x_rest[:, axis] - value) < tol
+    a, b = spring_nodes[broken, 0], spring_nodes[broken, 1]
+    sel = on[a] & on[b]
+    nu = int(round((x_rest[:, other].max() - lo[other]) / cell_size))
+    nz = int(round((x_rest[:, 2].max() - lo[2]) / cell_size))
+    grid = np.zeros((nz, nu), dtype=bool)
+    for i, j in zip(a[sel], b[sel]):
+        u = (np.array([x_rest[i, other], x_rest[j, other]]) - lo[other]) / cell_size
+        z = (np.array([x_rest[i, 2], x_rest[j, 2]]) - lo[2]) / cell_size
+        u0, u1 = int(round(u.min())), int(round(u.max()))
+        z0, z1 = int(round(z.min())), int(round(z.max()))
+        us = [u0] if u1 > u0 else [u0 - 1, u0]
+        zs = [z0] if z1 > z0 else [z0 - 1, z0]
+        for zz in zs:
+            for uu in us:
+                if 0 <= zz < nz and 0 <= uu < nu:
+                    grid[zz, uu] = True
+    return grid
+
+
 def cube_cracks(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
                 cell_size: float) -> CubeCracks:
-    """Classify broken springs of a box by the face they lie in (rest positions)."""
+    """Classify broken springs of a box by the face they lie in (rest positions).
+    Side cracks are read off each side face's crack map (``side_crack_map``): a crack
+    rising from the bottom is an 8-connected group of cracked cells that touches the
+    bottom row."""
     tol = 1e-6 * cell_size
     lo, hi = x_rest.min(axis=0), x_rest.max(axis=0)
     height = hi[2] - lo[2]
     a, b = spring_nodes[broken, 0], spring_nodes[broken, 1]
     top = _on_plane(x_rest, 2, hi[2], tol)
     n_top = int((top[a] & top[b]).sum())
-    side_masks = [_on_plane(x_rest, ax, v, tol) for ax in (0, 1) for v in (lo[ax], hi[ax])]
     side_total = 0
     above = 0
     best_rise = 0.0
     rising = 0
-    for mask in side_masks:
-        on = mask[a] & mask[b]
-        side_total += int(on.sum())
-        za, zb = x_rest[a[on], 2], x_rest[b[on], 2]
-        above += int((np.minimum(za, zb) > lo[2] + 0.25 * height + tol).sum())
-        if on.any():
-            sn = np.stack([a[on], b[on]], axis=1)
-            nodes = np.unique(sn)
-            remap = -np.ones(len(x_rest), dtype=np.int64)
-            remap[nodes] = np.arange(len(nodes))
-            lab = fragments(len(nodes), remap[sn], np.ones(len(sn), dtype=bool))
-            z = x_rest[nodes, 2]
-            for comp in np.unique(lab):
-                zc = z[lab == comp]
-                if zc.min() <= lo[2] + cell_size + tol:
-                    rise = (zc.max() - lo[2]) / height
+    for ax in (0, 1):
+        for v in (lo[ax], hi[ax]):
+            mask = _on_plane(x_rest, ax, v, tol)
+            on = mask[a] & mask[b]
+            side_total += int(on.sum())
+            za, zb = x_rest[a[on], 2], x_rest[b[on], 2]
+            above += int((np.minimum(za, zb) > lo[2] + 0.25 * height + tol).sum())
+            grid = side_crack_map(x_rest, spring_nodes, broken, cell_size, ax, v)
+            for comp in _components_8(grid):
+                if comp[:, 0].min() == 0:
+                    rise = (comp[:, 0].max() + 1) * cell_size / height
                     best_rise = max(best_rise, rise)
                     if rise >= 0.25:
                         rising += 1
