@@ -26,14 +26,14 @@ residual reached; nothing silently goes on unconverged.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 from tacrack.model import Model
 from tacrack.solvers import kernels as K
 
-
-import os
 _DEBUG = bool(os.environ.get("TACRACK_DEBUG"))
+"""TACRACK_DEBUG=1 prints every Newton iteration (residual, step, CG count, damping)"""
 
 
 class RelaxationError(RuntimeError):
@@ -101,7 +101,9 @@ def relax(model: Model, *, tolerance: float, max_newton: int = 60, cg_tolerance:
                 break
             alpha *= 0.25
         out.newton_iterations += 1
-        if _DEBUG: print(f"  it {out.newton_iterations} rel {rel:.2e} alpha {alpha:.2e} acc {accepted} cg {iters} damp {damp:.1e} clamp {clamp}")
+        if _DEBUG:
+            print(f"  newton {out.newton_iterations}: residual {rel:.2e} step {alpha:.2e} "
+                  f"accepted {accepted} cg {iters} damp {damp:.1e} clamped {clamp}")
         if alpha < 1.0 or not accepted:
             damp = damp_unit * 1e-4 if damp == 0.0 else min(damp * 10.0, damp_unit * 1e4)
         elif damp > 0.0:
