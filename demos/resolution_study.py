@@ -21,7 +21,7 @@ FIELDS = ["n", "h_cm", "springs", "first_break_h", "broken_13h", "broken_17h", "
           "top_face_breaks", "side_breaks_above_foot", "rising_cracks", "rise_fraction", "wall_s"]
 
 
-def study(cells, hours, seed=0):
+def study(cells, hours, seed=0, changes=None):
     from tacrack.analysis import cube_cracks
     from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
     from tacrack.simulation import Simulation
@@ -29,7 +29,7 @@ def study(cells, hours, seed=0):
     rows = []
     for n in cells:
         cfg = with_changes(get_scene("cube", "default"), cell_size=CUBE_SIZE_CM / n,
-                           hours=hours, seed=seed)
+                           hours=hours, seed=seed, **(changes or {}))
         sim = Simulation(cfg)
         broken = {}
         t0 = time.perf_counter()
@@ -57,10 +57,17 @@ def main(argv=None):
     p.add_argument("--cells", type=int, nargs="+", default=[8, 12, 16, 20, 24])
     p.add_argument("--hours", type=float, default=25.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--spread", type=float, help="threshold spread (scene default 0.1)")
+    p.add_argument("--law", choices=("incremental", "total"), help="stiffness law (default incremental)")
     p.add_argument("--out", default="docs/resolution.csv")
     a = p.parse_args(argv)
     ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN, offline_cache=True)
-    rows = study(a.cells, a.hours, a.seed)
+    changes = {}
+    if a.spread is not None:
+        changes["drying.threshold_spread"] = a.spread
+    if a.law is not None:
+        changes["drying.stiffness_law"] = a.law
+    rows = study(a.cells, a.hours, a.seed, changes)
     with open(a.out, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FIELDS)
         w.writeheader()
