@@ -113,6 +113,26 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
 
 
 @ti.func
+def _block_sum(partial: ti.template(), nb, col: ti.template()):
+    """Serial sum of column ``col`` of the first ``nb`` block partials: with the blocks
+    summed serially inside, the total does not depend on the thread count or order."""
+    tot = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        tot += partial[blk, col]
+    return tot
+
+
+@ti.func
+def _block_max(partial: ti.template(), nb, col: ti.template()):
+    best = 0.0
+    ti.loop_config(serialize=True)
+    for blk in range(nb):
+        best = ti.max(best, partial[blk, col])
+    return best
+
+
+@ti.func
 def _mask(v, fixed):
     out = v
     for c in ti.static(range(3)):
@@ -167,11 +187,7 @@ def node_force(x: nd, x_anchor: nd, node_mass: nd, node_fixed: nd, node_anchor_k
             force[i] = f
         partial[blk, 0] = s_res
         partial[blk, 1] = s_scale
-    out = ti.Vector([0.0, 0.0])
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        out[0] += partial[blk, 0]
-        out[1] += partial[blk, 1]
+    out = ti.Vector([_block_sum(partial, nb, 0), _block_sum(partial, nb, 1)])
     return out
 
 
@@ -199,11 +215,7 @@ def total_energy(x: nd, x_anchor: nd, x_rest: nd, node_mass: nd, node_anchor_k: 
                 acc += (node_mass[i] * gravity * (x[i][2] - x_rest[i][2])
                         + 0.5 * contact_k * pen * pen + 0.5 * ka * (dx * dx + dy * dy))
         partial[blk, 0] = acc
-    tot = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nbs + nbn):
-        tot += partial[blk, 0]
-    return tot
+    return _block_sum(partial, nbs + nbn, 0)
 
 
 @ti.kernel
@@ -216,11 +228,7 @@ def spring_energy_sum(spring_energy: nd, partial: nd) -> ti.f64:
         for s in range(blk * BLOCK, ti.min(ns, blk * BLOCK + BLOCK)):
             acc += spring_energy[s]
         partial[blk, 0] = acc
-    tot = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nbs):
-        tot += partial[blk, 0]
-    return tot
+    return _block_sum(partial, nbs, 0)
 
 
 @ti.func
@@ -299,11 +307,7 @@ def tangent_apply(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_ancho
                 acc += pi.dot(y)
             q[i] = y
         partial[blk, 0] = acc
-    tot = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        tot += partial[blk, 0]
-    return tot
+    return _block_sum(partial, nb, 0)
 
 
 @ti.kernel
@@ -320,11 +324,7 @@ def cg_start(r: nd, precond: nd, z: nd, p: nd, u: nd, partial: nd) -> ti.f64:
             u[i] = ti.Vector([0.0, 0.0, 0.0])
             acc += r[i].dot(zi)
         partial[blk, 0] = acc
-    tot = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        tot += partial[blk, 0]
-    return tot
+    return _block_sum(partial, nb, 0)
 
 
 @ti.kernel
@@ -346,11 +346,7 @@ def cg_step(alpha: ti.f64, u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd,
             acc2 += ri.dot(ri)
         partial[blk, 0] = acc
         partial[blk, 1] = acc2
-    out = ti.Vector([0.0, 0.0])
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        out[0] += partial[blk, 0]
-        out[1] += partial[blk, 1]
+    out = ti.Vector([_block_sum(partial, nb, 0), _block_sum(partial, nb, 1)])
     return out
 
 
@@ -371,10 +367,7 @@ def cg_update(alpha: ti.f64, rz_old: ti.f64, u: nd, p: nd, r: nd, q: nd, precond
             z[i] = zi
             acc += ri.dot(zi)
         partial[blk, 0] = acc
-    rz = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        rz += partial[blk, 0]
+    rz = _block_sum(partial, nb, 0)
     partial[nb, 1] = rz / rz_old
     for i in z:
         p[i] = z[i] + partial[nb, 1] * p[i]
@@ -405,11 +398,7 @@ def dot_vec(a: nd, b: nd, partial: nd) -> ti.f64:
         for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
             acc += a[i].dot(b[i])
         partial[blk, 0] = acc
-    tot = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        tot += partial[blk, 0]
-    return tot
+    return _block_sum(partial, nb, 0)
 
 
 @ti.kernel
@@ -435,11 +424,7 @@ def explicit_step(x: nd, v: nd, force: nd, node_mass: nd, node_fixed: nd, dt: ti
                 v[i] = ti.Vector([0.0, 0.0, 0.0])
         partial[blk, 0] = acc
         partial[blk, 1] = vmax
-    out = ti.Vector([0.0, 0.0])
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        out[0] += partial[blk, 0]
-        out[1] = ti.max(out[1], partial[blk, 1])
+    out = ti.Vector([_block_sum(partial, nb, 0), _block_max(partial, nb, 1)])
     out[1] = ti.sqrt(out[1])
     return out
 
@@ -464,11 +449,7 @@ def gershgorin_omega2(node_mass: nd, node_fixed: nd, node_anchor_k: nd, csr_offs
                         acc += 2.0 * spring_k[s]
                 best = ti.max(best, acc / node_mass[i])
         partial[blk, 0] = best
-    out = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        out = ti.max(out, partial[blk, 0])
-    return out
+    return _block_max(partial, nb, 0)
 
 
 @ti.kernel
@@ -481,8 +462,4 @@ def max_ratio(spring_ratio: nd, partial: nd) -> ti.f64:
         for s in range(blk * BLOCK, ti.min(ns, blk * BLOCK + BLOCK)):
             best = ti.max(best, spring_ratio[s])
         partial[blk, 0] = best
-    out = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nbs):
-        out = ti.max(out, partial[blk, 0])
-    return out
+    return _block_max(partial, nbs, 0)
