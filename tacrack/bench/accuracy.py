@@ -180,8 +180,8 @@ def plot(rows, chosen, path):
     metrics = [("jaccard", "final broken-set Jaccard distance"),
                ("count_l1", "broken-count-over-time L1 (normalised)")]
     fig, axes = plt.subplots(len(scenes), 2, figsize=(13, 5.2 * len(scenes)), squeeze=False)
-    colours = {"static-batch": "tab:blue", "static-sequential": "tab:green",
-               "dynamic": "tab:red", "implicit": "tab:purple"}
+    colours = {"static-local": "tab:orange", "static-batch": "tab:blue",
+               "static-sequential": "tab:green", "dynamic": "tab:red", "implicit": "tab:purple"}
     for si, scene in enumerate(scenes):
         rs = [r for r in rows if r["scene"] == scene and r["setting"] != "reference"]
         ref = [r for r in rows if r["scene"] == scene and r["setting"] == "reference"][0]
@@ -194,7 +194,7 @@ def plot(rows, chosen, path):
                 ax.scatter(w, e, color=colours[kind], s=36, zorder=3,
                            marker="*" if r["setting"] == chosen else "o",
                            edgecolors="k" if r["setting"] == chosen else "none")
-                ax.annotate(r["setting"].replace(" (current)", "*"), (w, e), fontsize=6.5,
+                ax.annotate(r["setting"].replace(" (default)", "*"), (w, e), fontsize=6.5,
                             xytext=(3, 3), textcoords="offset points")
             front = pareto(pts)
             ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1,
@@ -292,15 +292,47 @@ def run(*, out: Path, quick: bool = False, scenes=("cube", "plate"), plate_hours
     return rows, chosen
 
 
+def _read_rows(path: Path) -> list[dict]:
+    rows = []
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            for k, v in r.items():
+                if k in ("scene", "setting", "method", "fracture", "error"):
+                    continue
+                try:
+                    r[k] = float(v) if v not in ("",) else ""
+                except ValueError:
+                    pass
+            for k in ("broken", "fragments", "newton", "cg"):
+                r[k] = int(r[k])
+            rows.append(r)
+    return rows
+
+
+def replot(out: Path, quick: bool = False):
+    """Chart and table again from the CSV of an earlier run (no simulation)."""
+    stem = "accuracy_quick" if quick else "accuracy"
+    rows = _read_rows(out / f"{stem}.csv")
+    chosen, both = choose_default(rows)
+    plot(rows, chosen, out / f"{stem}.png")
+    write_markdown(rows, chosen, both, out / f"{stem}.md")
+    print(f"chosen default: {chosen}; wrote {out / (stem + '.png')}, {out / (stem + '.md')}")
+    return rows, chosen
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m tacrack.bench accuracy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true",
                     help="cube only, 14 h, reference at 0.1 h, three settings")
     ap.add_argument("--scenes", nargs="+", default=None, choices=("cube", "plate"))
+    ap.add_argument("--replot", action="store_true",
+                    help="redraw the chart and table from the CSV of an earlier run")
     ap.add_argument("--plate-hours", type=float, default=40.0,
                     help="hours of the plate runs (the scene's 60 h takes ~2.5x longer)")
     ap.add_argument("--out", type=Path, default=Path("docs/bench"))
     args = ap.parse_args(argv)
+    if args.replot:
+        return replot(args.out, args.quick)
     scenes = args.scenes or (("cube",) if args.quick else ("cube", "plate"))
     return run(out=args.out, quick=args.quick, scenes=scenes, plate_hours=args.plate_hours)
