@@ -15,7 +15,7 @@ from tacrack.model import Model
 from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
 from tacrack.simulation import Simulation
 from tacrack.solvers.dynamic import DivergenceError, ExplicitIntegrator, critical_step
-from tests._helpers import free_config, spring_lattice
+from _helpers import free_config, spring_lattice
 
 
 def small_cube(**changes):

@@ -28,9 +28,10 @@ from pathlib import Path
 
 import numpy as np
 import taichi as ti
+from tacrack.solvers import kernels as K
 
 nd = ti.types.ndarray()
-BLOCK = 512
+BLOCK = K.BLOCK  # the production kernels' block size, so the variant is compared like for like
 
 
 # --- bandwidth ---------------------------------------------------------------------
@@ -143,7 +144,6 @@ class NumpyPCG:
 
 def taichi_iteration(model, rz):
     """One PCG iteration with the production kernels; returns the new r.z."""
-    from tacrack.solvers import kernels as K
     m = model
     pq = K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed, m.node_anchor_k,
                          m.csr_offset, m.csr_neighbour, m.csr_spring, m.spring_dir, m.spring_ha,
@@ -154,7 +154,6 @@ def taichi_iteration(model, rz):
 
 
 def taichi_start(model, r0):
-    from tacrack.solvers import kernels as K
     m = model
     K.block_jacobi(m.x, m.node_mass, m.node_fixed, m.node_anchor_k, m.csr_offset, m.csr_spring,
                    m.spring_dir, m.spring_ha, m.spring_hb, m.precond, *m.table_args(), 0.0)
@@ -198,17 +197,11 @@ def _tangent_f32(p: nd, q: nd, node_fixed: nd, csr_offset: nd, csr_neighbour: nd
                     d = ti.Vector([ti.cast(entry_coef[e, 0], ti.f64), ti.cast(entry_coef[e, 1], ti.f64),
                                    ti.cast(entry_coef[e, 2], ti.f64)])
                     y += ti.cast(entry_coef[e, 3], ti.f64) * dp + (ti.cast(entry_coef[e, 4], ti.f64) * d.dot(dp)) * d
-                for c in ti.static(range(3)):
-                    if (fx >> c) & 1:
-                        y[c] = 0.0
+                y = K._mask(y, fx)
                 acc += pi.dot(y)
             q[i] = y
         partial[blk, 0] = acc
-    tot = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        tot += partial[blk, 0]
-    return tot
+    return K._block_sum(partial, nb, 0)
 
 
 @ti.kernel
@@ -229,11 +222,7 @@ def _cg_step_f32(alpha: ti.f64, u: nd, p: nd, r: nd, q: nd, precond32: nd, z: nd
             z[i] = zi
             acc += ri.dot(zi)
         partial[blk, 0] = acc
-    tot = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        tot += partial[blk, 0]
-    return tot
+    return K._block_sum(partial, nb, 0)
 
 
 class VariantF32:
@@ -257,7 +246,6 @@ class VariantF32:
         return tangent + step + 72 * n
 
     def iteration(self, rz):
-        from tacrack.solvers import kernels as K
         m = self.model
         pq = _tangent_f32(m.cg_p, m.cg_q, m.node_fixed, m.csr_offset, m.csr_neighbour, self.coef,
                           m.partial)
@@ -307,7 +295,7 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
            "bytes_per_spring": nbytes["total"] / ns, "floor_s_per_iter": floor,
            "bandwidth_fraction": floor / t_ti, "floor_Msprings_per_s": ns / floor / 1e6}
     # per-kernel split of the Taichi iteration
-    from tacrack.solvers import kernels as K
+
     m = model
     t_tan, _ = _timed(lambda v: (K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed,
                                                  m.node_anchor_k, m.csr_offset, m.csr_neighbour,

@@ -49,23 +49,14 @@ def _inertial_residual(x: nd, x_prev: nd, v: nd, force: nd, node_mass: nd, node_
             fx = node_fixed[i]
             g = ti.Vector([0.0, 0.0, 0.0])
             if fx != 7:
-                inertial = node_mass[i] * (cm * (x[i] - x_prev[i]) - inv_h * v[i])
-                g = force[i] - inertial
-                for c in ti.static(range(3)):
-                    if (fx >> c) & 1:
-                        g[c] = 0.0
-                        inertial[c] = 0.0
+                inertial = K._mask(node_mass[i] * (cm * (x[i] - x_prev[i]) - inv_h * v[i]), fx)
+                g = K._mask(force[i] - inertial, fx)
                 phi += inertial.dot(inertial)
                 acc += g.dot(g)
             force[i] = g
         partial[blk, 0] = acc
         partial[blk, 1] = phi
-    out = ti.Vector([0.0, 0.0])
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        out[0] += partial[blk, 0]
-        out[1] += partial[blk, 1]
-    return out
+    return ti.Vector([K._block_sum(partial, nb, 0), K._block_sum(partial, nb, 1)])
 
 
 @ti.kernel
@@ -79,17 +70,10 @@ def _inertial_energy(x: nd, x_prev: nd, v: nd, node_mass: nd, node_fixed: nd, cm
         for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
             fx = node_fixed[i]
             if fx != 7:
-                dx = x[i] - x_prev[i]
-                for c in ti.static(range(3)):
-                    if (fx >> c) & 1:
-                        dx[c] = 0.0
+                dx = K._mask(x[i] - x_prev[i], fx)
                 phi += node_mass[i] * (0.5 * cm * dx.dot(dx) - inv_h * dx.dot(v[i]))
         partial[blk, 0] = phi
-    tot = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        tot += partial[blk, 0]
-    return tot
+    return K._block_sum(partial, nb, 0)
 
 
 @ti.kernel
@@ -98,11 +82,7 @@ def _predict(x: nd, x_prev: nd, v: nd, node_fixed: nd, h: ti.f64):
     for i in x:
         x_prev[i] = x[i]
         if node_fixed[i] != 7:
-            step = h * v[i]
-            for c in ti.static(range(3)):
-                if (node_fixed[i] >> c) & 1:
-                    step[c] = 0.0
-            x[i] += step
+            x[i] += K._mask(h * v[i], node_fixed[i])
 
 
 @ti.kernel
@@ -117,18 +97,11 @@ def _finish(x: nd, x_prev: nd, v: nd, node_mass: nd, node_fixed: nd, inv_h: ti.f
             vi = ti.Vector([0.0, 0.0, 0.0])
             fx = node_fixed[i]
             if fx != 7:
-                vi = (x[i] - x_prev[i]) * inv_h
-                for c in ti.static(range(3)):
-                    if (fx >> c) & 1:
-                        vi[c] = 0.0
+                vi = K._mask((x[i] - x_prev[i]) * inv_h, fx)
                 acc += 0.5 * node_mass[i] * vi.dot(vi)
             v[i] = vi
         partial[blk, 0] = acc
-    tot = 0.0
-    ti.loop_config(serialize=True)
-    for blk in range(nb):
-        tot += partial[blk, 0]
-    return tot
+    return K._block_sum(partial, nb, 0)
 
 
 class ImplicitIntegrator:
