@@ -288,6 +288,11 @@ def _render(folder: Path, args) -> int:
     for key, val in written.items():
         if val and key != "skipped":
             print(f"  {key}: {val}")
+    from tacrack.plot import PlotInputError, plot_run
+    try:
+        print(f"  plot: {plot_run(folder)}")
+    except (PlotInputError, OSError) as exc:  # the render is done; the plot only warns
+        warn(f"no metrics plot ({exc})")
     return 0
 
 
@@ -394,6 +399,9 @@ def _main(argv, where) -> int:
     if argv[:1] == ["export"]:  # its own options (tacrack.export)
         from tacrack.export import main as export_main
         return export_main(argv[1:], prog="python -m tacrack.demo export")
+    if argv[:1] == ["plot"]:  # its own options (tacrack.plot)
+        from tacrack.plot import main as plot_main
+        return plot_main(argv[1:], prog="python -m tacrack.demo plot")
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.scene == "render":
