@@ -27,14 +27,15 @@ def stats(folder) -> dict:
     """{time_h: face statistics} of a run folder's snapshots (top face, mean of the sides,
     deepest crack below the drying faces)."""
     from tacrack.analysis import deepest_crack, face_stats
+    from tacrack.recorder import read_frame
     lat = np.load(Path(folder) / "lattice.npz")
     xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
     lo, hi = xr.min(0), xr.max(0)
     out = {}
     for p in sorted(glob.glob(str(Path(folder) / "snapshots" / "*.npz"))):
-        with np.load(p) as z:
-            t = float(z["time_h"])
-            broken = z["spring_broken"] if "spring_broken" in z.files else ~z["spring_alive"]
+        z = read_frame(p)
+        t = float(z["time_h"])
+        broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
         top = face_stats(xr, sn, broken, h, 2, hi[2])
         sides = [face_stats(xr, sn, broken, h, ax, v) for ax in (0, 1) for v in (lo[ax], hi[ax])]
         finite = [s.spacing_cm for s in sides if np.isfinite(s.spacing_cm)]

@@ -17,6 +17,8 @@ import numpy as np
 
 import render
 from render import Camera, Ground
+from tacrack.film import BodyAt, Timeline, even_times
+from tacrack.recorder import expand_snapshot, read_frame
 from tacrack.surface import (LATTICE_KEYS, TABLE_COLOR, lattice_arrays_from_npz, merge_meshes,
                              parse_scene, surface_mesh, table_mesh)
 
@@ -121,7 +123,7 @@ def read_snapshot(path, lattice=None) -> dict:
     finite positions, one alive flag and one dryness per spring (of ``lattice`` when given).
     Raises ValueError (or an I/O error) on anything else."""
     path = Path(path)
-    z = _load_npz(path)
+    z = expand_snapshot(_load_npz(path))
     missing = [k for k in SNAPSHOT_KEYS if k not in z]
     if missing:
         raise ValueError(f"lacks {', '.join(missing)}")
@@ -202,14 +204,39 @@ def hour_label(time_h: float) -> str:
     return f"{time_h:.1f} h"
 
 
+FLOOR_COLOR = np.array([0.50, 0.50, 0.52])
+"""the floor below a table with an edge"""
+
+
+def floor_z(lattice) -> float | None:
+    """Height of the floor a broken-off piece falls to, where one shows: below a table
+    whose edge the body overhangs (``support.table_x_max`` finite); None otherwise."""
+    sup = (lattice.scene or {}).get("support", {}) if isinstance(lattice.scene, dict) else {}
+    try:
+        edge = float(sup.get("table_x_max", "inf"))
+        height = float(sup.get("table_height", 3.0))
+    except (TypeError, ValueError):
+        return None
+    if not (np.isfinite(edge) and np.isfinite(height) and height > 0):
+        return None
+    z = float(np.asarray(lattice.table, dtype=float)[4])
+    return (z if np.isfinite(z) else 0.0) - height
+
+
 def body_bounds(lattice) -> tuple[np.ndarray, np.ndarray]:
     """Box to frame: rest bounds; for a body overhanging a table edge (the plate)
-    extended downward by half the overhang, to keep a sagging tip in view."""
+    extended down to the floor (where a piece that breaks off comes to rest) and out
+    by the overhang beyond the edge (where it lands)."""
     x = lattice.node_position
     lo, hi = x.min(axis=0).copy(), x.max(axis=0).copy()
     table = np.asarray(lattice.table, dtype=float)
+    fz = floor_z(lattice)
     if np.isfinite(table[1]) and hi[0] > table[1]:
-        lo[2] -= 0.5 * (hi[0] - table[1])
+        if fz is None:
+            lo[2] -= 0.5 * (hi[0] - table[1])
+        else:
+            lo[2] = min(lo[2], fz)
+            hi[0] += 0.5 * (hi[0] - table[1])
     return lo, hi
 
 
@@ -245,7 +272,16 @@ class RunRenderer:
         self.bounds = body_bounds(self.lattice)
         x0, x1, y0, y1, z = table_extent(self.lattice)
         self.ground = Ground(z, x0, x1, y0, y1, tuple(TABLE_COLOR))
-        self.table_sides = table_mesh(x0, x1, y0, y1, z, top=False)
+        fz = floor_z(self.lattice)
+        self.scenery = [table_mesh(x0, x1, y0, y1, z, top=False,
+                                   thickness=None if fz is None else z - fz)]
+        if fz is not None:  # the floor: out to TABLE_MARGIN body sizes past the edge
+            lo, hi = self.lattice.node_position.min(axis=0), self.lattice.node_position.max(axis=0)
+            size = float(max((hi - lo)[:2].max(), 1e-9))
+            floor = table_mesh(x0, x1 + TABLE_MARGIN * size, y0, y1, fz,
+                               thickness=0.02 * size)
+            floor.face_color[:] = FLOOR_COLOR
+            self.scenery.append(floor)
 
     def camera_for(self, orbit_deg: float = 0.0, width: int | None = None,
                    height: int | None = None) -> Camera:
@@ -261,19 +297,24 @@ class RunRenderer:
     def render(self, snapshot_path, *, orbit_deg: float = 0.0, label: str | None = None,
                width: int | None = None, height: int | None = None) -> np.ndarray:
         """(H, W, 3) uint8 image of one snapshot, labelled with its hour (or ``label``)."""
-        with np.load(snapshot_path, allow_pickle=False) as z:
-            x = np.asarray(z["node_position"], dtype=np.float64)
-            alive = np.asarray(z["spring_alive"], dtype=bool)
-            dry = np.asarray(z["spring_dryness"], dtype=np.float64)
-            time_h = float(z["time_h"])
-            # the simulation's own intact set (older snapshots: all 6 springs alive)
-            intact = np.asarray(z["tet_intact"], dtype=bool) if "tet_intact" in z.files else None
-        body = surface_mesh(self.lattice, x, alive, dry, tet_intact=intact)
-        mesh = merge_meshes(body, self.table_sides)
+        z = read_frame(snapshot_path)
+        # the simulation's own intact set (older snapshots: all 6 springs alive)
+        body = BodyAt(float(z["time_h"]), np.asarray(z["node_position"], dtype=np.float64),
+                      np.asarray(z["spring_alive"], dtype=bool),
+                      np.asarray(z["spring_dryness"], dtype=np.float64),
+                      np.asarray(z["tet_intact"], dtype=bool) if "tet_intact" in z else None)
+        return self.render_body(body, orbit_deg=orbit_deg, label=label, width=width, height=height)
+
+    def render_body(self, body: BodyAt, *, orbit_deg: float = 0.0, label: str | None = None,
+                    width: int | None = None, height: int | None = None) -> np.ndarray:
+        """(H, W, 3) uint8 image of the body at one hour (``tacrack.film.BodyAt``)."""
+        surf = surface_mesh(self.lattice, body.node_position, body.spring_alive,
+                            body.spring_dryness, tet_intact=body.tet_intact)
+        mesh = merge_meshes(surf, *self.scenery)
         cam = self.camera_for(orbit_deg, width, height)
         rgb, _ = render.render_mesh(mesh.vertices, mesh.triangles, mesh.face_color, cam,
                                     ssaa=self.ssaa, ground=self.ground)
-        return render.draw_label(rgb, hour_label(time_h) if label is None else label)
+        return render.draw_label(rgb, hour_label(body.time_h) if label is None else label)
 
 
 def _orbit(camera: Camera, deg: float) -> Camera:
@@ -322,7 +363,27 @@ def select_stages(out_dir, snaps: list[Snapshot], scene: dict) -> list[tuple[str
     return [("start", snaps[0]), ("middle", snaps[len(snaps) // 2]), ("end", snaps[-1])]
 
 
-def render_run(out_dir, *, width: int = 1280, height: int = 720, fps: float = 12,
+FPS_DEFAULT = 24
+DURATION_DEFAULT_S = 10.0
+FALL_SLOW = 2.0
+"""a fall is played this many times slower than real time (it lasts about a second)"""
+
+
+def film_bodies(timeline: Timeline, count: int, fps: float):
+    """The film's bodies: ``count`` hours evenly spaced over the run, and, where a piece
+    fell, the fall played at FALL_SLOW x slow motion with the drying clock stopped.
+    Yields (body, label)."""
+    prev = -np.inf
+    for t in even_times(timeline.start_h, timeline.end_h, count):
+        for fall in timeline.falls_between(prev, t):
+            for body in timeline.fall_frames(fall, fps, slow=FALL_SLOW):
+                yield body, f"{hour_label(fall.time_h)}  falling ({FALL_SLOW:g}x slow)"
+        prev = t
+        yield timeline.at(t), hour_label(t)
+
+
+def render_run(out_dir, *, width: int = 1280, height: int = 720, fps: float = FPS_DEFAULT,
+               duration_s: float = DURATION_DEFAULT_S, inset: bool = True,
                orbit_deg: float = 0.0, video: bool = True, stills: bool = True,
                panel: bool = True, camera: Camera | None = None, ssaa: int = 2,
                frames_png: bool = False, warn=None) -> dict:
@@ -331,12 +392,16 @@ def render_run(out_dir, *, width: int = 1280, height: int = 720, fps: float = 12
     ``video`` (OUT/animation.mp4 or None), ``frames`` (PNG frames in OUT/frames/, written
     when ``frames_png`` or when MP4 is impossible), ``stills`` (OUT/still_*.png at the
     panel's stages), ``panel`` (OUT/panel.png or None), ``video_error`` (None, or why
-    there is no MP4 and how to get one), ``frame_count``, ``skipped`` (snapshots that could
-    not be read).
+    there is no MP4 and how to get one), ``frame_count`` (frames of the film),
+    ``skipped`` (snapshots that could not be read).
 
-    Frames go through all snapshots in time order, each labelled with its drying
-    hour; the camera is framed from the body's rest bounds (or ``camera``) and turns
-    by ``orbit_deg`` about the vertical over the whole animation.
+    The film has ``duration_s`` x ``fps`` frames evenly spaced in drying time from the
+    first snapshot to the last (``tacrack.film``: positions interpolated between
+    snapshots, each crack appearing at the hour it broke), plus, where a piece broke off,
+    its fall in slow motion; each frame is labelled with its drying hour and, with
+    ``inset``, carries a small plot of the broken springs with a marker at its hour
+    (``tacrack.plot.InsetPlot``). The camera is framed from the body's rest bounds (or
+    ``camera``) and turns by ``orbit_deg`` about the vertical over the whole film.
 
     A damaged folder: snapshots that cannot be read are skipped with one line each to
     ``warn`` (default: stderr) and the rest are rendered; RenderInputError (one line) when
@@ -355,8 +420,20 @@ def render_run(out_dir, *, width: int = 1280, height: int = 720, fps: float = 12
     if not snaps:
         raise RenderInputError(f"no readable snapshot in {out_dir / 'snapshots'}")
     scene = rr.scene or _snapshot_scene(snaps[0].path)
+    if not (np.isfinite(fps) and fps > 0 and np.isfinite(duration_s) and duration_s > 0):
+        raise RenderInputError(f"fps and duration must be positive, got {fps} and {duration_s}")
     result = {"video": None, "frames": [], "stills": [], "panel": None, "video_error": None,
-              "frame_count": len(snaps), "skipped": len(skipped)}
+              "frame_count": 0, "skipped": len(skipped)}
+    timeline = Timeline([s.path for s in snaps], [s.time_h for s in snaps],
+                        rr.lattice.tet_springs, len(rr.lattice.spring_nodes))
+    corner = None
+    if inset and video:
+        from tacrack.plot import InsetPlot, PlotInputError
+        try:
+            corner = InsetPlot.from_run(out_dir, size=(_even(max(width // 4, 64)),
+                                                       _even(max(height // 4, 36))))
+        except PlotInputError:
+            corner = None  # no readable metrics: the film without its inset
 
     writer = None
     if video:
@@ -370,10 +447,13 @@ def render_run(out_dir, *, width: int = 1280, height: int = 720, fps: float = 12
         (out_dir / "frames").mkdir(exist_ok=True)
     finished = False
     try:
-        n = len(snaps)
-        for k, snap in enumerate(snaps):
-            orbit = orbit_deg * (k / (n - 1) if n > 1 else 0.0)
-            rgb = rr.render(snap.path, orbit_deg=orbit)
+        n = max(int(round(duration_s * fps)), 2)
+        for k, (body, label) in enumerate(film_bodies(timeline, n, fps)):
+            orbit = orbit_deg * min(k / (n - 1), 1.0)
+            rgb = rr.render_body(body, orbit_deg=orbit, label=label)
+            if corner is not None:
+                rgb = corner.composite(rgb, body.time_h)
+            result["frame_count"] += 1
             if writer is not None:
                 writer.append(rgb)
             if write_frames:
@@ -435,7 +515,11 @@ def main(argv=None) -> dict:
     p.add_argument("out_dir")
     p.add_argument("--width", type=int, default=1280)
     p.add_argument("--height", type=int, default=720)
-    p.add_argument("--fps", type=float, default=12)
+    p.add_argument("--fps", type=float, default=FPS_DEFAULT)
+    p.add_argument("--duration", type=float, default=DURATION_DEFAULT_S, dest="duration_s",
+                   help="film length [s] (frames = duration x fps, evenly spaced in drying time)")
+    p.add_argument("--no-inset", dest="inset", action="store_false",
+                   help="no plot of the broken springs in the film's corner")
     p.add_argument("--orbit", type=float, default=0.0, dest="orbit_deg",
                    help="degrees the camera turns about the vertical over the animation")
     p.add_argument("--ssaa", type=int, default=2, help="samples per pixel per axis")

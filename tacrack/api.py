@@ -193,16 +193,18 @@ class Run:
         snaps = self.snapshots
         if not snaps:
             raise ConfigError(f"{self.folder} has no snapshots")
-        with np.load(snaps[index], allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        from tacrack.recorder import read_frame
+        return read_frame(snaps[index])
 
     def render(self, *, width: int = 1280, height: int = 720, video: bool = True,
-               fps: float = 12, orbit_deg: float = 0.0, arch: str = "cpu", **options) -> dict:
+               fps: float = 24, duration_s: float = 10.0, orbit_deg: float = 0.0,
+               arch: str = "cpu", **options) -> dict:
         """Render the folder (``tacrack.animate.render_run``): animation.mp4, stills and the
         panel; returns the written paths."""
         from tacrack.animate import render_run
         init(arch)
         return render_run(self._need_folder("pictures"), width=width, height=height, fps=fps,
+                          duration_s=duration_s,
                           orbit_deg=orbit_deg, video=video, **options)
 
     def export(self, fmt: str = "ply", out=None, frames=None, **options) -> list[Path]:

@@ -43,6 +43,10 @@ class SupportConfig:
     """whether faces lying on the table dry (our choice: they do not; the paper is silent)"""
     contact_stiffness_factor: float = 10.0
     """contact/anchor penalty stiffness as a multiple of the dry spring stiffness (resting only)"""
+    table_height: float = 3.0
+    """height of the table top above the floor [cm]: a piece that breaks off without
+    support (gravity on) falls as a rigid body to the floor at z = -table_height, over the
+    table's edge if it hits it, and rests there (``tacrack.physics.falling``)"""
 
 
 @dataclass(frozen=True)
@@ -257,6 +261,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "table_x_max": "float [-inf, inf]",
         "base_dries": "bool",
         "contact_stiffness_factor": "float (0, 1e6]",
+        "table_height": "float (0, 1e4]",
     },
     "drying": {
         "stiffness_law": "incremental | total",

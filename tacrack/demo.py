@@ -134,7 +134,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(its saved scene; output and render options only)")
     o.add_argument("--width", type=_positive(int, MAX_IMAGE_SIDE), default=1280, help="frame width [px]")
     o.add_argument("--height", type=_positive(int, MAX_IMAGE_SIDE), default=720, help="frame height [px]")
-    o.add_argument("--fps", type=_positive(int, 240), default=12, help="animation frame rate")
+    o.add_argument("--fps", type=_positive(int, 240), default=24, help="animation frame rate")
+    o.add_argument("--duration", type=_positive(float, 3600), default=10.0,
+                   help="animation length [s]; its frames are evenly spaced in drying time")
+    o.add_argument("--no-inset", action="store_true",
+                   help="no plot of the broken springs in the animation's corner")
     o.add_argument("--orbit", type=_any_float, default=0.0, help="camera orbit over the animation [degrees]")
     o.add_argument("--no-video", action="store_true", help="write stills and the panel, no MP4")
     o.add_argument("--no-render", action="store_true", help="simulate only (metrics and snapshots)")
@@ -281,6 +285,7 @@ def _render(folder: Path, args) -> int:
     warn = lambda msg: print(f"tacrack: warning: {msg}", file=sys.stderr, flush=True)
     try:
         written = render_run(folder, width=args.width, height=args.height, fps=args.fps,
+                             duration_s=args.duration, inset=not args.no_inset,
                              orbit_deg=args.orbit, video=not args.no_video, warn=warn)
     except RenderInputError as exc:
         print(f"tacrack: error: {exc}", file=sys.stderr)

@@ -52,6 +52,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from tacrack.physics.topology import intact_from_springs, tet_pieces
+from tacrack.recorder import read_frame, stretch_over_threshold
 from tacrack.surface import (CRACK_WALL_SHADE, DRY_CLAY, KIND_CRACK, WET_CLAY, SurfaceMesh,
                              lattice_arrays_from_npz, surface_mesh)
 
@@ -140,13 +141,8 @@ def _spring_ratio(d: dict, lattice, x: np.ndarray, alive: np.ndarray) -> np.ndar
     rest = lattice.node_position
     l0 = (np.asarray(d["spring_rest_length"], dtype=np.float64) if "spring_rest_length" in d
           else np.linalg.norm(rest[ends[:, 0]] - rest[ends[:, 1]], axis=1))
-    length = np.linalg.norm(x[ends[:, 0]] - x[ends[:, 1]], axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = length / (l0 * np.asarray(d["spring_ratio_a"], np.float64)) / np.asarray(
-            d["spring_threshold"], np.float64)
-    if "spring_breakable" in d:
-        r = r * np.asarray(d["spring_breakable"], dtype=bool)
-    return np.where(alive & np.isfinite(r), r, 0.0)
+    return stretch_over_threshold(ends, x, l0, d["spring_ratio_a"], d["spring_threshold"],
+                                  d.get("spring_breakable"), alive)
 
 
 def load_snapshot(path, lattice, index: int | None = None) -> Snapshot:
@@ -156,11 +152,11 @@ def load_snapshot(path, lattice, index: int | None = None) -> Snapshot:
         m = _SNAPSHOT_RE.match(path.name)
         index = int(m.group(1)) if m else 0
     try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in SNAPSHOT_KEYS if k not in z.files]
-            if missing:
-                raise SnapshotError(f"lacks {', '.join(missing)}")
-            d = {k: z[k] for k in SNAPSHOT_KEYS + _OPTIONAL_KEYS if k in z.files}
+        z = read_frame(path)
+        missing = [k for k in SNAPSHOT_KEYS if k not in z]
+        if missing:
+            raise SnapshotError(f"lacks {', '.join(missing)}")
+        d = {k: z[k] for k in SNAPSHOT_KEYS + _OPTIONAL_KEYS if k in z}
     except SnapshotError:
         raise
     except Exception as exc:  # truncated zip, bad CRC, zlib error, bad header...

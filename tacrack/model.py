@@ -18,6 +18,7 @@ from tacrack.config import SceneConfig
 from tacrack.physics.lattice import Lattice
 from tacrack.physics.material import threshold_spread
 from tacrack.physics.supports import face_dries, initial_held, on_table_nodes
+from tacrack.physics.topology import node_depth
 
 
 @dataclass
@@ -60,6 +61,9 @@ class Model:
     """stiffness weight (1, or the spring's bulk share with spring_weighting='shared')"""
     face_dries: np.ndarray
     """faces that dry once exposed (False on the table unless the base dries, and on held sides)"""
+    node_depth: np.ndarray
+    """rest distance [cm] of each node below the surface that dries at the start (the
+    depth a crack reaching it has; ``topology.node_depth``)"""
     csr: tuple
     """node -> (neighbour, spring) gather adjacency (offsets, neighbour, spring)"""
     dev: SimpleNamespace
@@ -103,6 +107,10 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
     weight = lattice.spring_share() if config.spring_weighting == "shared" else np.ones(len(sn))
     spread = threshold_spread(len(sn), config.drying.threshold_spread, config.seed)
     off, nbr, spr = lattice.node_springs_csr()
+    dries = face_dries(lattice, x0, config, table_x_max)
+    outer = lattice.boundary_faces()
+    skin = np.zeros(len(x0), dtype=bool)
+    skin[lattice.face_nodes[outer[dries[outer]]].ravel()] = True
 
     def up(a, dtype=ti.f64, vec=False):
         arr = (ti.Vector.ndarray(a.shape[1], dtype, shape=len(a)) if vec
@@ -126,4 +134,4 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
         damp_unit=float(clay.stiffness(1.0, h)) / float(lattice.node_mass.mean()),
         x_rest=x0, node_on_table=on_table, node_anchor_k=anchor_k, held0=held,
         spring_breakable=breakable, spring_spread=spread, spring_weight=weight,
-        face_dries=face_dries(lattice, x0, config, table_x_max), csr=(off, nbr, spr), dev=dev)
+        face_dries=dries, node_depth=node_depth(x0, h, skin), csr=(off, nbr, spr), dev=dev)

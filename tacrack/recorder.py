@@ -2,11 +2,15 @@
 how a run folder is replaced, recovered and continued.
 
 ``OUT/metrics.csv`` has one row per frame; its columns are the fields of ``Frame``.
-``OUT/snapshots/frame_NNNNN.npz`` holds a snapshot that stands on its own: the whole
-state (positions, alive/surface/held/frozen masks, intact tets, rest lengths,
-stiffnesses, thresholds, shrink ratios, exposure clocks), the constants a force
-balance needs (spring nodes, node masses, anchors, gravity and table), the scene and
-the run's break log. ``OUT/lattice.npz`` holds the topology.
+``OUT/snapshots/frame_NNNNN.npz`` holds a snapshot. The newest ``FULL_FRAMES`` stand on
+their own: the whole state (positions, alive/surface/held/frozen masks, intact tets,
+rest lengths, stiffnesses, thresholds, shrink ratios, exposure clocks), the constants a
+force balance needs (spring nodes, node masses, anchors, gravity and table), the scene
+and the run's break and fall logs. Older ones are rewritten compact
+(``compact_snapshot``: float32 positions, bit-packed masks, float16 dryness and
+stretch): what the film and the exports need, about a fifth of the bytes. Readers go
+through ``read_frame`` / ``expand_snapshot``, which read both kinds alike.
+``OUT/lattice.npz`` holds the topology.
 
 Never torn: every file is written under a temporary name in its own folder
 (``.tacrack-tmp-<name>``), flushed to disk and renamed over its final name
@@ -62,6 +66,9 @@ class Frame:
     """volume-weighted mean moisture w (drying.model = 'diffusion'; nan otherwise)"""
     moisture_s: float = 0.0
     """wall seconds spent in moisture steps since the previous frame"""
+    deepest_crack_cm: float = 0.0
+    """rest depth below the drying surface of the deepest broken spring's deeper end
+    (``Model.node_depth``; 0 before the first break)"""
     snapshot: str = ""
 
     def row(self):
@@ -128,6 +135,89 @@ def atomic_write(path: Path, write) -> Path:
 
 def _save_npz(path: Path, arrays: dict) -> Path:
     return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
+
+
+# --- film frames and checkpoints ------------------------------------------------------------
+
+FULL_FRAMES = 3
+"""the newest frames that keep the whole state (what a run is continued from); older
+frames are rewritten compact, with what the film and the exports need only"""
+PACKED = ("spring_alive", "spring_broken", "spring_surface", "spring_released", "tet_intact")
+"""boolean arrays a compact frame stores as bits (np.packbits) under NAME_bits"""
+
+
+def stretch_over_threshold(spring_nodes, x, l0, ratio_a, threshold, breakable, alive) -> np.ndarray:
+    """(S,) a spring's stretch over its threshold, the breaking criterion (> 1 breaks):
+    length / (L0 A) / threshold, times breakable; dead springs 0 (as the solver has it)."""
+    ends = np.asarray(spring_nodes)
+    length = np.linalg.norm(x[ends[:, 0]] - x[ends[:, 1]], axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = length / (np.asarray(l0, np.float64) * np.asarray(ratio_a, np.float64)) \
+            / np.asarray(threshold, np.float64)
+    if breakable is not None:
+        r = r * np.asarray(breakable, dtype=bool)
+    return np.where(np.asarray(alive, bool) & np.isfinite(r), r, 0.0)
+
+
+def is_compact(snap) -> bool:
+    return "compact" in snap
+
+
+def compact_snapshot(snap: dict) -> dict:
+    """The film's part of a full snapshot: positions as float32 (0.1 um on a 10 cm body),
+    the boolean masks as bits, dryness and stretch/threshold as float16 (3 significant
+    digits: colours and exports), the counts, the hour and the scene. About a fifth of a
+    full snapshot; a run cannot be continued from it."""
+    if is_compact(snap):
+        return dict(snap)
+    x = np.asarray(snap["node_position"], np.float64)
+    out = dict(compact=np.bool_(True), time_h=snap["time_h"], node_position=x.astype(np.float32),
+               spring_dryness=np.asarray(snap["spring_dryness"]).astype(np.float16),
+               spring_count=np.int64(len(snap["spring_alive"])),
+               tet_count=np.int64(len(snap["tet_intact"])))
+    if all(k in snap for k in ("spring_rest_length", "spring_ratio_a", "spring_threshold")):
+        out["spring_ratio"] = stretch_over_threshold(
+            snap["spring_nodes"], x, snap["spring_rest_length"], snap["spring_ratio_a"],
+            snap["spring_threshold"], snap.get("spring_breakable"), snap["spring_alive"]
+        ).astype(np.float16)
+    for k in PACKED:
+        if k in snap:
+            out[k + "_bits"] = np.packbits(np.asarray(snap[k], bool))
+    for k in ("node_moisture",):
+        if k in snap:
+            out[k] = np.asarray(snap[k]).astype(np.float32)
+    for k in ("broken_springs", "released_springs", "fragments", "burst", "scene"):
+        if k in snap:
+            out[k] = snap[k]
+    return out
+
+
+def expand_snapshot(snap: dict) -> dict:
+    """A snapshot's arrays as a reader uses them: a compact frame's bits unpacked to
+    booleans and its narrow floats widened to float64; a full snapshot as it is."""
+    if not is_compact(snap):
+        return snap
+    out = {k: v for k, v in snap.items() if not k.endswith("_bits")}
+    counts = {"spring": int(snap["spring_count"]), "tet": int(snap["tet_count"])}
+    for k in PACKED:
+        if k + "_bits" in snap:
+            n = counts["tet" if k.startswith("tet") else "spring"]
+            bits = np.asarray(snap[k + "_bits"], np.uint8)
+            if bits.ndim != 1 or len(bits) != (n + 7) // 8:
+                raise ValueError(f"{k}_bits holds {bits.size} bytes, not the {(n + 7) // 8} of {n} flags")
+            out[k] = np.unpackbits(bits, count=n).astype(bool)
+    for k in ("node_position", "spring_dryness", "spring_ratio", "node_moisture"):
+        if k in out:
+            out[k] = np.asarray(out[k], np.float64)
+    return out
+
+
+def read_frame(path) -> dict:
+    """Every array of one snapshot file, read in full and expanded (``expand_snapshot``)."""
+    with np.load(path, allow_pickle=False) as z:
+        if not hasattr(z, "files"):
+            raise ValueError("a single .npy array, not an npz archive")
+        return expand_snapshot({k: np.asarray(z[k]) for k in z.files})
 
 
 # --- what tacrack owns in a folder ------------------------------------------------------
@@ -295,6 +385,10 @@ class Recorder:
         remove_files(later + temps + derived_files(out), folders=_own_folders(out)[1:])
         if not checkpoint.lattice_ok:
             _save_npz(out / "lattice.npz", lattice_arrays(model))
+        # a stop between a frame and the rewriting of the one FULL_FRAMES before it left
+        # that one whole: compact every frame a run never stopped would have by now
+        for index in range(checkpoint.index - FULL_FRAMES + 1):
+            rec._demote(index)
         return rec
 
     def _write_metrics(self, *, whole: bool = False):
@@ -337,8 +431,23 @@ class Recorder:
                 # finished by the next run in the folder, never dropped
                 self._staging, self._dir = None, self.out_dir
                 commit_staging(self.out_dir)
+            self._demote(self.frame_index - FULL_FRAMES)
         self.frame_index += 1
         return frame
+
+    def _demote(self, index: int):
+        """Rewrite frame ``index`` compact (once FULL_FRAMES newer ones hold the state)."""
+        if index < 0:
+            return
+        path = self._dir / "snapshots" / f"frame_{index:05d}.npz"
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "compact" in z.files:
+                    return
+                snap = {k: np.asarray(z[k]) for k in z.files}
+        except Exception:  # noqa: BLE001 - a damaged or missing frame stays as it is
+            return
+        _save_npz(path, compact_snapshot(snap))
 
     def _drop_staging(self):
         """A replacing run that ends before its first frame: the earlier run stays."""
@@ -356,7 +465,7 @@ SNAPSHOT_NAMES = {"x": "node_position", "v": "node_velocity"}
 
 
 def snapshot_dict(model, state, *, fragments: int, broken: int, released: int,
-                  breaks=None) -> dict:
+                  breaks=None, falls=None) -> dict:
     """A snapshot: the state, the force-balance constants and the scene, as numpy; with
     ``breaks`` (the run's ``BreakEvent`` list) also the break log: ``break_round_h`` and
     ``break_round_size`` per break round, ``break_round_springs`` all rounds' springs in
@@ -376,6 +485,7 @@ def snapshot_dict(model, state, *, fragments: int, broken: int, released: int,
             break_round_size=np.array([len(e.springs) for e in breaks], dtype=np.int64),
             break_round_springs=(np.concatenate([np.asarray(e.springs, np.int64) for e in breaks])
                                  if breaks else np.zeros(0, np.int64)))
+    snap.update(fall_log(falls))
     return snap
 
 
@@ -390,6 +500,61 @@ def breaks_from_snapshot(snap) -> list[tuple[float, np.ndarray]] | None:
         raise ValueError("the break log's sizes do not add up to its springs")
     starts = ends - sizes
     return [(float(h), springs[a:b].copy()) for h, a, b in zip(hours, starts, ends)]
+
+
+@dataclass(frozen=True)
+class FallEvent:
+    """A piece that broke off without support and fell (``tacrack.physics.falling``)."""
+    time_h: float
+    nodes: np.ndarray
+    """its nodes"""
+    points0: np.ndarray
+    """(n, 3) where they were when it broke off [cm]"""
+    result: object
+    """its rigid path (``falling.FallResult``)"""
+
+
+def fall_log(falls) -> dict:
+    """The snapshot arrays of a run's falls (concatenated, with counts per fall)."""
+    if not falls:
+        return {}
+    r = [f.result for f in falls]
+    return dict(
+        fall_h=np.array([f.time_h for f in falls], np.float64),
+        fall_node_count=np.array([len(f.nodes) for f in falls], np.int64),
+        fall_nodes=np.concatenate([np.asarray(f.nodes, np.int64) for f in falls]),
+        fall_points0=np.concatenate([np.asarray(f.points0, np.float64) for f in falls]),
+        fall_key_count=np.array([len(x.times_s) for x in r], np.int64),
+        fall_times_s=np.concatenate([x.times_s for x in r]),
+        fall_rotations=np.concatenate([x.rotations for x in r]),
+        fall_translations=np.concatenate([x.translations for x in r]),
+        fall_com0=np.stack([x.com0 for x in r]),
+        fall_at_rest=np.array([bool(x.at_rest) for x in r]))
+
+
+def falls_from_snapshot(snap) -> list[FallEvent] | None:
+    """The fall log of a snapshot; None if it has none (no fall, or a compact frame)."""
+    if "fall_h" not in snap:
+        return None
+    from tacrack.physics.falling import FallResult, transform
+    n = np.asarray(snap["fall_node_count"])
+    kc = np.asarray(snap["fall_key_count"])
+    n_end, k_end = np.cumsum(n), np.cumsum(kc)
+    if len(n_end) and (n_end[-1] != len(snap["fall_nodes"]) or k_end[-1] != len(snap["fall_times_s"])):
+        raise ValueError("the fall log's counts do not add up")
+    out = []
+    for i, hour in enumerate(np.asarray(snap["fall_h"])):
+        a, b = n_end[i] - n[i], n_end[i]
+        c, d = k_end[i] - kc[i], k_end[i]
+        points0 = np.asarray(snap["fall_points0"][a:b], np.float64)
+        rot, tr = np.asarray(snap["fall_rotations"][c:d]), np.asarray(snap["fall_translations"][c:d])
+        com0 = np.asarray(snap["fall_com0"][i], np.float64)
+        res = FallResult(times_s=np.asarray(snap["fall_times_s"][c:d]), rotations=rot,
+                         translations=tr, com0=com0,
+                         final_points=transform(points0, com0, rot[-1], tr[-1]),
+                         at_rest=bool(snap["fall_at_rest"][i]))
+        out.append(FallEvent(float(hour), np.asarray(snap["fall_nodes"][a:b], np.int64), points0, res))
+    return out
 
 
 def state_from_snapshot(snap) -> dict:
@@ -479,6 +644,8 @@ def find_checkpoint(folder) -> Checkpoint:
         path = folder / "snapshots" / rows[k][1][-1]
         try:
             snap = _read_whole(path)
+            if is_compact(snap):
+                raise ValueError("a compact film frame: it holds no state to go on from")
             missing = [n for n in _NEEDED if n not in snap]
             if missing:
                 raise ValueError(f"lacks {', '.join(missing[:4])}")

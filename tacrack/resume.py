@@ -57,8 +57,8 @@ def resume(cls, folder, *, log=None, observers=()):
 def restore(self, cp):
     """Load a checkpoint's state and the loop's own bookkeeping into the simulation
     ``self`` (see ``resume``)."""
-    from tacrack.recorder import (ResumeError, breaks_from_snapshot, frame_from_row,
-                                  state_from_snapshot)
+    from tacrack.recorder import (ResumeError, breaks_from_snapshot, falls_from_snapshot,
+                                  frame_from_row, state_from_snapshot)
     snap, st = cp.snapshot, self.state
     data = state_from_snapshot(snap)
     for name, f in st.fields.items():
@@ -77,6 +77,7 @@ def restore(self, cp):
         done = np.nonzero(st.spring_broken)[0]
         log = [(first, done)] if len(done) else []
     self.result.breaks = [_break_event(t, s) for t, s in log]
+    self.result.falls = falls_from_snapshot(snap) or []
     if self.moisture is not None:
         self.moisture.update_masks()
         self.moisture.time = st.t * 3600.0

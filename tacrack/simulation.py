@@ -32,7 +32,7 @@ from tacrack.model import build_model
 from tacrack.physics import fracture, supports
 from tacrack.physics.geometry import build_body
 from tacrack.physics.surface_state import break_springs
-from tacrack.physics.topology import fragment_count, tet_pieces
+from tacrack.physics.topology import fragment_count, fragments, tet_pieces
 from tacrack.recorder import Frame, Recorder, snapshot_dict
 from tacrack.solvers.ops import Mechanics
 from tacrack.solvers.stepper import make_stepper
@@ -50,6 +50,8 @@ class RunResult:
     frames: list = field(default_factory=list)
     breaks: list = field(default_factory=list)
     """BreakEvent per break round, in order"""
+    falls: list = field(default_factory=list)
+    """recorder.FallEvent per piece that broke off and fell, in order"""
 
     @property
     def first_break_h(self) -> float:
@@ -157,9 +159,11 @@ class Simulation:
             self.moisture.update_masks()
         if self._gauge is not None:
             self._gauge.cut(np.concatenate([springs, released]))
-        self._freeze(supports.unsupported_nodes(self.lattice, st.spring_alive, st.node_held,
-                                                self.model.node_anchor_k, st.node_frozen),
-                     "broke off without support")
+        loose = supports.unsupported_nodes(self.lattice, st.spring_alive, st.node_held,
+                                           self.model.node_anchor_k, st.node_frozen)
+        if loose.any() and self.model.gravity > 0:
+            self._drop(loose)
+        self._freeze(loose, "broke off without support")
         st.sync()
         self.notify("break", springs=springs, released=released)
 
@@ -171,9 +175,40 @@ class Simulation:
         st.sync()
         return int(nodes.sum())
 
+    def _drop(self, loose: np.ndarray):
+        """Let each piece of ``loose`` nodes that holds an intact tet fall as a rigid body to
+        its rest on the floor (``physics.falling``; the table a box down to the floor); its
+        nodes are then frozen there. Pieces without an intact tet (debris the renderer does
+        not draw) freeze where they are. Pieces do not collide with the rest of the body."""
+        from tacrack.physics.falling import Obstacles, fall
+        from tacrack.recorder import FallEvent
+        st, lat, m = self.state, self.lattice, self.model
+        lab = fragments(lat.node_count, lat.spring_nodes, st.spring_alive)
+        drawn = np.zeros(lat.node_count, dtype=bool)
+        drawn[lat.tet_nodes[st.tet_intact].ravel()] = True
+        pieces = np.unique(lab[loose & drawn])
+        if not len(pieces):
+            return
+        x = st.pull("x")
+        edge = m.table_x_max if m.table_x_max < 1e29 else math.inf
+        table = Obstacles(z_top=m.table_z, z_floor=m.table_z - self.config.support.table_height,
+                          x_max=edge)
+        for p in pieces:
+            nodes = np.nonzero((lab == p) & loose)[0]
+            res = fall(x[nodes], lat.node_mass[nodes], table, gravity=m.gravity)
+            self.result.falls.append(FallEvent(self.t, nodes, x[nodes].copy(), res))
+            x[nodes] = res.final_points
+            self.log(f"{self.t:.2f} h: a piece of {len(nodes)} nodes broke off and fell to the "
+                     f"floor ({res.times_s[-1]:.2f} s{'' if res.at_rest else ', not at rest'})")
+        st.set("x", x)
+        v = st.pull("v")
+        v[loose] = 0.0
+        st.set("v", v)
+
     def _freeze(self, nodes: np.ndarray, why: str):
-        """Freeze pieces where they are (no floor is modelled: a quasi-static solve of a
-        free piece under gravity has no equilibrium)."""
+        """Freeze pieces: a quasi-static solve of a free piece under gravity has no
+        equilibrium. A piece that broke off has fallen to the floor first (``_drop``) and
+        freezes there; a hinged piece, or any piece without gravity, where it is."""
         if not nodes.any():
             return
         self.state.node_frozen[nodes] = True
@@ -187,6 +222,14 @@ class Simulation:
         return fragment_count(self.lattice.node_count, self.lattice.spring_nodes,
                               self.state.spring_alive)
 
+    def deepest_crack(self) -> float:
+        """[cm] rest depth of the deepest broken spring's deeper end (0 without a break)."""
+        broken = self.state.spring_broken
+        if not broken.any():
+            return 0.0
+        d = self.model.node_depth[self.lattice.spring_nodes[broken]].max()
+        return float(d) if np.isfinite(d) else float("nan")
+
     def piece_count(self, min_tets: int = 5) -> int:
         """Face-connected bodies of at least ``min_tets`` intact tets."""
         lab = tet_pieces(self.lattice, self.state.tet_intact)
@@ -197,7 +240,8 @@ class Simulation:
         """A frozen numpy copy of the state (what a snapshot file holds)."""
         broken = int((~self.state.spring_alive).sum()) - self.released_count
         return snapshot_dict(self.model, self.state, fragments=self.fragment_count(),
-                             broken=broken, released=self.released_count, breaks=self.result.breaks)
+                             broken=broken, released=self.released_count, breaks=self.result.breaks,
+                             falls=self.result.falls)
 
     def record(self, *, burst: bool = False) -> Frame:
         snap = self.snapshot()
@@ -214,7 +258,7 @@ class Simulation:
             cg_iterations=self._iters[1], wall_s=round(time.perf_counter() - self.wall0, 3),
             tip_sag_cm=sag, breaks_this_step=self._breaks_since_frame, break_cap_hit=self._cap_hit,
             released_springs=self.released_count, mean_moisture=self.mean_moisture(),
-            moisture_s=round(self._moisture_wall, 3))
+            moisture_s=round(self._moisture_wall, 3), deepest_crack_cm=self.deepest_crack())
         self.recorder.write(frame, snap, burst=burst)
         self.result.frames.append(frame)
         self._iters = [0, 0]

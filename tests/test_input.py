@@ -394,7 +394,7 @@ def _damage(folder: Path, kind: str) -> Path | None:
         z["future_thing"] = np.array("x")
         np.savez(victim, **z)
         return None
-    elif kind == "stray files":  # not frames: ignored without a word
+    elif kind == "stray files":  # not frames: ignored; the garbage metrics.csv costs the plot only
         (folder / "snapshots" / "notes.npz").write_bytes(b"junk")
         (folder / "stray.npz").write_bytes(b"junk")
         (folder / "metrics.csv").write_bytes(b"\xff\xfe garbage,\n1,2,3,4\n")
@@ -424,7 +424,9 @@ def test_render_skips_a_damaged_snapshot(tmp_path, capsys, no_reinit, kind):
     bad = _damage(folder, kind)
     code, err = _render(capsys, folder)
     assert code == 0, err
-    if bad is None:
+    if bad is None and kind == "stray files":
+        assert len(err) == 1 and "no metrics plot" in err[0] and "not text" in err[0], err
+    elif bad is None:
         assert err == []
     else:
         assert len(err) == 1 and "skipping" in err[0] and bad.name in err[0], err

@@ -111,7 +111,7 @@ def _unlabelled(rr, snap):
     from tacrack.surface import merge_meshes, surface_mesh
     with np.load(snap) as z:
         body = surface_mesh(rr.lattice, z["node_position"], z["spring_alive"], z["spring_dryness"])
-    m = merge_meshes(body, rr.table_sides)
+    m = merge_meshes(body, *rr.scenery)
     return render_mesh(m.vertices, m.triangles, m.face_color, rr.camera_for(), ground=rr.ground)[0]
 
 

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from tacrack import recorder
 from tacrack.scenes import get_scene, with_changes
 from tacrack.simulation import Simulation
 
@@ -48,11 +49,13 @@ def test_force_balance_from_a_snapshot_file_alone(tmp_path, support):
     cfg = with_changes(get_scene("cube", "tiny"), hours=15.0, **{"support.kind": support})
     Simulation(cfg, out_dir=tmp_path).run()
     snaps = sorted((tmp_path / "snapshots").glob("frame_*.npz"))
-    assert len(snaps) >= 3
+    assert len(snaps) > recorder.FULL_FRAMES
     checked = 0
     for path in snaps:
         with np.load(path) as z:
             z = {k: z[k] for k in z.files}
+        if recorder.is_compact(z):  # an older frame keeps the film's part only
+            continue
         f, scale = net_force(z)
         rel = np.sqrt((f ** 2).sum(axis=1).mean()) / np.sqrt((scale ** 2).mean())
         # the solver compares with max(scale at the start of its last relaxation, now);
@@ -63,7 +66,7 @@ def test_force_balance_from_a_snapshot_file_alone(tmp_path, support):
         # the held base, read back from the snapshot, has not moved
         base = z["node_held"] == 7
         assert np.array_equal(z["node_position"][base], z["node_rest_position"][base]) or support == "resting"
-    assert checked == len(snaps)
+    assert checked == recorder.FULL_FRAMES  # the newest ones stand on their own
 
 
 def test_snapshot_is_the_whole_state(tmp_path):

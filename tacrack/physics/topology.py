@@ -142,3 +142,37 @@ def fragment_count(node_count: int, spring_nodes: np.ndarray, spring_alive: np.n
     label = fragments(node_count, spring_nodes, spring_alive)
     used = np.unique(spring_nodes[np.asarray(spring_alive, dtype=bool)].ravel())
     return int(len(np.unique(label[used])))
+
+
+def node_depth(x_rest: np.ndarray, cell_size: float, source: np.ndarray) -> np.ndarray:
+    """Distance [cm] of every node from the nearest ``source`` node (the drying surface),
+    through the lattice's node grid: a chamfer distance with steps to the 26 grid
+    neighbours weighted by their lengths (h, h sqrt 2, h sqrt 3), relaxed until nothing
+    changes. Along an axis or a diagonal it is exact (so is the depth below a flat face);
+    in other directions it exceeds the straight line by up to 12 % (direction (2, 1, 1):
+    sqrt 3 + 1 against sqrt 6). ``inf`` where no source is reachable."""
+    x = np.asarray(x_rest, dtype=np.float64)
+    n = len(x)
+    depth = np.full(n, np.inf)
+    if n == 0 or not np.any(source):
+        return depth
+    ijk = np.rint((x - x.min(axis=0)) / cell_size).astype(np.int64)
+    shape = tuple(ijk.max(axis=0) + 3)  # a layer of padding on each side
+    ijk += 1
+    grid = np.full(shape, np.inf)
+    inside = np.zeros(shape, dtype=bool)
+    inside[tuple(ijk.T)] = True
+    grid[tuple(ijk[np.asarray(source, bool)].T)] = 0.0
+    steps = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)]
+    core = tuple(slice(1, s - 1) for s in shape)
+    while True:
+        best = grid[core].copy()
+        for a, b, c in steps:
+            w = cell_size * np.sqrt(a * a + b * b + c * c)
+            nb = grid[1 + a:shape[0] - 1 + a, 1 + b:shape[1] - 1 + b, 1 + c:shape[2] - 1 + c]
+            np.minimum(best, nb + w, out=best)
+        best[~inside[core]] = np.inf
+        if np.array_equal(best, grid[core]):
+            break
+        grid[core] = best
+    return grid[tuple(ijk.T)]
