@@ -161,8 +161,10 @@ class Simulation:
             self._gauge.cut(np.concatenate([springs, released]))
         loose = supports.unsupported_nodes(self.lattice, st.spring_alive, st.node_held,
                                            self.model.node_anchor_k, st.node_frozen)
-        if loose.any() and self.model.gravity > 0:
-            self._drop(loose)
+        fell = self._drop(loose) if loose.any() and self.model.gravity > 0 else None
+        if fell is not None:
+            self._freeze(fell, "fell", quiet=True)  # _drop said where they came to rest
+            loose &= ~fell
         self._freeze(loose, "broke off without support")
         st.sync()
         self.notify("break", springs=springs, released=released)
@@ -188,24 +190,35 @@ class Simulation:
         drawn[lat.tet_nodes[st.tet_intact].ravel()] = True
         pieces = np.unique(lab[loose & drawn])
         if not len(pieces):
-            return
+            return None
         x = st.pull("x")
         edge = m.table_x_max if m.table_x_max < 1e29 else math.inf
         table = Obstacles(z_top=m.table_z, z_floor=m.table_z - self.config.support.table_height,
                           x_max=edge)
+        fell = np.zeros(lat.node_count, dtype=bool)
         for p in pieces:
-            nodes = np.nonzero((lab == p) & loose)[0]
-            res = fall(x[nodes], lat.node_mass[nodes], table, gravity=m.gravity)
-            self.result.falls.append(FallEvent(self.t, nodes, x[nodes].copy(), res))
+            # the whole piece, nodes frozen before (as a hinge) included: it falls as one
+            nodes = np.nonzero(lab == p)[0]
+            start = x[nodes].copy()
+            # the quasi-static body meets the table only at its top: an overhang that hangs
+            # down past the edge can reach under it. Released there, the piece would start
+            # inside the block; it starts beside it instead, moved out along +x.
+            under = (start[:, 2] < table.z_top) & (start[:, 0] < table.x_max)
+            if under.any():
+                start[:, 0] += table.x_max - start[under, 0].min() + 1e-6 * lat.cell_size
+            res = fall(start, lat.node_mass[nodes], table, gravity=m.gravity)
+            self.result.falls.append(FallEvent(self.t, nodes, start, res))
             x[nodes] = res.final_points
+            fell[nodes] = True
             self.log(f"{self.t:.2f} h: a piece of {len(nodes)} nodes broke off and fell to the "
                      f"floor ({res.times_s[-1]:.2f} s{'' if res.at_rest else ', not at rest'})")
         st.set("x", x)
         v = st.pull("v")
         v[loose] = 0.0
         st.set("v", v)
+        return fell
 
-    def _freeze(self, nodes: np.ndarray, why: str):
+    def _freeze(self, nodes: np.ndarray, why: str, *, quiet: bool = False):
         """Freeze pieces: a quasi-static solve of a free piece under gravity has no
         equilibrium. A piece that broke off has fallen to the floor first (``_drop``) and
         freezes there; a hinged piece, or any piece without gravity, where it is."""
@@ -214,7 +227,7 @@ class Simulation:
         self.state.node_frozen[nodes] = True
         self.state.changed("node_frozen")
         n = int(nodes.sum())
-        if n >= 8:
+        if n >= 8 and not quiet:
             self.log(f"{self.t:.2f} h: {n} nodes {why}: frozen where they are")
 
     # --- reading the state ----------------------------------------------------------------

@@ -148,3 +148,76 @@ def test_deepest_crack_metric(tmp_path):
     want = planes[sim.lattice.spring_nodes[broken]].max()
     assert res.frames[-1].deepest_crack_cm == pytest.approx(want, abs=1e-12)
     assert all(f.deepest_crack_cm == 0.0 for f in res.frames if f.broken_springs == 0)
+
+
+@pytest.fixture(scope="module")
+def cut_plate(tmp_path_factory):
+    """The tiny plate with every spring that crosses a plane just past the table edge cut
+    at 1 h: its overhang has no support left and falls."""
+    out = tmp_path_factory.mktemp("fall") / "plate"
+    cfg = with_changes(get_scene("plate", "tiny"), hours=3.0, frame_every_h=1.0)
+    sim = Simulation(cfg, out_dir=out)
+    sim.run(hours=1.0)
+    x, ends = sim.model.x_rest, sim.lattice.spring_nodes
+    cut_x = cfg.support.table_x_max + 0.5 * cfg.cell_size
+    across = (x[ends[:, 0], 0] < cut_x) != (x[ends[:, 1], 0] < cut_x)
+    sim.break_springs(np.nonzero(across & sim.state.spring_alive)[0])
+    sim.record()
+    sim.run()
+    return out, sim, cfg
+
+
+def test_a_piece_that_breaks_off_falls_to_the_floor_and_rests(cut_plate):
+    """Reference: the floor at z = -table_height and the table's edge. The piece ends
+    with its lowest node on the floor, beyond the edge, still, and stays there. The
+    contact springs of the touching points add up to at least M w_c^2 (falling.py), so
+    the rest penetration is at most M g / (M w_c^2) = g / w_c^2 (2.5e-4 cm)."""
+    from tacrack.physics.falling import CONTACT_OMEGA_RAD_S
+    out, sim, cfg = cut_plate
+    falls = sim.result.falls
+    assert len(falls) == 1
+    f = falls[0]
+    assert f.time_h == 1.0 and f.result.at_rest
+    x = sim.state.pull("x")
+    piece = x[f.nodes]
+    floor = -cfg.support.table_height
+    assert abs(piece[:, 2].min() - floor) <= sim.model.gravity / CONTACT_OMEGA_RAD_S ** 2
+    assert piece[:, 0].mean() > cfg.support.table_x_max
+    assert np.array_equal(piece, f.result.final_points)  # frozen where it came to rest
+    assert sim.state.node_frozen[f.nodes].all()
+    # still: its points move less than rest_speed x keyframe step over the last keyframe
+    r = f.result
+    last = r.points_at(f.points0, r.times_s[-1]) - r.points_at(f.points0, r.times_s[-2])
+    speed = np.linalg.norm(last, axis=1).max() / (r.times_s[-1] - r.times_s[-2])
+    assert speed < 0.5  # cm/s, the module's default rest speed
+    # part of the following frames and of the fragment count
+    assert all(fr.fragments >= 2 for fr in sim.result.frames if fr.time_h > 1.0)
+    snap = recorder.read_frame(sorted((out / "snapshots").glob("frame_*.npz"))[-1])
+    assert np.array_equal(snap["node_position"][f.nodes], piece)
+    back = recorder.falls_from_snapshot(snap)
+    assert len(back) == 1 and np.array_equal(back[0].nodes, f.nodes)
+    assert np.allclose(back[0].result.final_points, piece, rtol=0, atol=1e-9)
+
+
+def test_the_film_plays_the_fall(cut_plate):
+    """The fall's frames go from where the piece broke off to where it rests, with the
+    drying clock stopped at the fall's hour; before it the piece hangs, after it lies."""
+    from tacrack.animate import FALL_SLOW, film_bodies
+    out, sim, cfg = cut_plate
+    snaps = _snaps(out)
+    times = [float(recorder.read_frame(p)["time_h"]) for p in snaps]
+    tl = Timeline(snaps, times, sim.lattice.tet_springs, sim.lattice.spring_count)
+    assert len(tl.falls) == 1
+    f = tl.falls[0]
+    bodies = list(film_bodies(tl, 13, fps=24))
+    falling = [(b, label) for b, label in bodies if "falling" in label]
+    duration = f.result.times_s[-1]
+    assert len(falling) == int(np.ceil(duration * FALL_SLOW * 24))
+    assert all(b.time_h == f.time_h for b, _ in falling)
+    assert np.allclose(falling[-1][0].node_position[f.nodes], f.result.final_points, atol=1e-9)
+    z_low = [b.node_position[f.nodes, 2].min() for b, _ in falling]
+    assert z_low[-1] < z_low[0]
+    after = tl.at(times[-1]).node_position[f.nodes]
+    assert np.allclose(after, f.result.final_points, atol=1e-9)
+    before = tl.at(0.5).node_position[f.nodes]  # hangs over the edge, above the floor
+    assert before[:, 2].min() > -cfg.support.table_height + cfg.cell_size

@@ -180,7 +180,7 @@ def test_run_pipeline_writes_decodable_mp4_stills_and_panel(tmp_path):
     res = render_run(out, width=64, height=48, fps=6, orbit_deg=20.0)
     assert res["video_error"] is None
     frames = iio.imread(res["video"], plugin="pyav") if _has_pyav() else _read_ffmpeg(res["video"])
-    assert len(frames) == 6  # 5 regular snapshots + 1 burst
+    assert len(frames) == 60 == res["frame_count"]  # duration 10 s x 6 fps, evenly in time
     assert frames[0].shape == (48, 64, 3)
     assert len(res["stills"]) == 3
     panel = np.asarray(Image.open(res["panel"]))
@@ -207,10 +207,10 @@ def test_without_ffmpeg_frames_are_png_and_error_says_how(tmp_path, monkeypatch)
     monkeypatch.setattr(render.io, "ffmpeg_available",
                         lambda: (False, render.io.FFMPEG_HINT + " (test)"))
     out = write_fake_run(tmp_path / "run", n=2, times=(0.0, 25.0), burst_at=None)
-    res = render_run(out, width=32, height=24, stills=False, panel=False)
+    res = render_run(out, width=32, height=24, fps=3, duration_s=1.0, stills=False, panel=False)
     assert res["video"] is None
     assert "pip install imageio-ffmpeg" in res["video_error"]
-    assert len(res["frames"]) == 2 and all(Path(f).exists() for f in res["frames"])
+    assert len(res["frames"]) == 3 and all(Path(f).exists() for f in res["frames"])
 
 
 def test_cube_stages_pick_snapshot_at_or_before_13_17_25(tmp_path):

@@ -73,6 +73,15 @@ def test_default_plate_sags_cracks_at_the_table_edge_and_breaks():
     assert t_two, "the plate never broke in two"
     assert t_two[0] > first_break + 10.0
     assert sim.piece_count() >= 2
+    # the piece that broke off fell past the table's edge and rests on the floor (within
+    # the contact's rest penetration g / w_c^2, tests/test_film.py)
+    from tacrack.physics.falling import CONTACT_OMEGA_RAD_S
+    big = max(sim.result.falls, key=lambda f: len(f.nodes))
+    assert big.time_h <= t_two[0]  # it fell when the plate broke in two
+    lying = sim.state.pull("x")[big.nodes]
+    assert big.result.at_rest
+    assert abs(lying[:, 2].min() + cfg.support.table_height) <= sim.model.gravity / CONTACT_OMEGA_RAD_S ** 2
+    assert lying[:, 0].mean() > edge
 
 
 # --- the cup and the dish (issue 10): scenes on the geometry part -----------------------------
