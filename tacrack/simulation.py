@@ -90,6 +90,9 @@ class Simulation:
         self._breaks_since_frame = 0
         self._cap_hit = False
         self._breaks_this_step = 0
+        self.disturbed = np.zeros(self.lattice.node_count, dtype=bool)
+        """nodes whose loads changed since the last relaxation took it (the ends of springs
+        broken since; a stepper may relax near them first and clears it)"""
         self._moisture_wall = 0.0
         far = self.model.x_rest[:, 0].max()
         self._tip_nodes = np.nonzero(np.abs(self.model.x_rest[:, 0] - far) < 1e-9)[0]
@@ -152,6 +155,7 @@ class Simulation:
         new_surface, released = break_springs(self.lattice, st, self.model.face_dries, springs)
         st.spring_exposed_time[new_surface] = self.t if self.config.drying.crack_clock == "own" else 0.0
         st.spring_broken[springs] = True
+        self.disturbed[self.lattice.spring_nodes[springs].ravel()] = True
         st.changed("spring_alive", "spring_surface", "spring_exposed_time")
         self.result.breaks.append(BreakEvent(self.t, springs))
         self.released_count += len(released)

@@ -18,6 +18,10 @@ class Host(Protocol):
 
     t: float
     """drying hour"""
+    disturbed: np.ndarray
+    """(N,) bool: nodes whose loads changed since the stepper last cleared it (ends of
+    springs broken since, nodes whose base anchor slipped); a stepper may relax near
+    them first"""
 
     def break_round(self) -> int:
         """Apply the fracture policy once; returns the springs broken (0: none, or the cap)."""
