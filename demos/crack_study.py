@@ -2,7 +2,7 @@
 appends it to OUT/results.jsonl).
 
     python demos/crack_study.py plate H [H ...]                  # the paper's shrink plate: length vs A(t)
-    python demos/crack_study.py layer MODEL SCALING T H L HOURS STEP [POLICY]
+    python demos/crack_study.py layer MODEL SCALING T H L HOURS STEP [POLICY] [KEY=VALUE ...]
     python demos/crack_study.py cube MODEL SCALING N [HOURS] [POLICY] [RADIUS]
     python demos/crack_study.py stats FOLDER [FOLDER ...]        # face statistics of saved runs
 
@@ -103,12 +103,26 @@ def _run(cfg, folder, **info) -> dict:
                 at={str(k): v for k, v in s.items()})
 
 
+def _value(text: str):
+    """A KEY=VALUE argument's value: a JSON number, bool or list, 'inf', or a string."""
+    if text in ("inf", "-inf"):
+        return float(text)
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__)
         return 0
     cmd, args = argv[0], argv[1:]
+    # trailing KEY=VALUE arguments change any scene field (e.g. support.kind=resting)
+    extra = {k: _value(v) for k, v in (a.split("=", 1) for a in args if "=" in a)}
+    args = [a for a in args if "=" not in a]
+    tag = "".join(f"_{k.split('.')[-1]}{v}" for k, v in sorted(extra.items()))
     if cmd == "stats":
         for d in args:
             print(d, json.dumps(stats(d)))
@@ -126,10 +140,10 @@ def main(argv=None) -> int:
         cfg = with_changes(get_scene("layer", "tiny"), size=(L, L, T), cell_size=h, hours=hours,
                            frame_every_h=hours / 10 if hours > 25 else 1.0,
                            **{"drying.model": model, "drying.threshold_scaling": scaling,
-                              "solver.drying_step_h": step, "solver.fracture": policy})
-        folder = OUT / f"layer_{model}_{scaling}_{policy}_T{T:g}_h{h:g}_L{L:g}"
+                              "solver.drying_step_h": step, "solver.fracture": policy, **extra})
+        folder = OUT / f"layer_{model}_{scaling}_{policy}_T{T:g}_h{h:g}_L{L:g}{tag}"
         _record(_run(cfg, folder, study="layer", model=model, scaling=scaling, policy=policy,
-                     T=T, h=h, L=L, hours=hours))
+                     T=T, h=h, L=L, hours=hours, **extra))
     elif cmd == "cube":
         model, scaling, n = args[0], args[1], int(args[2])
         hours = float(args[3]) if len(args) > 3 else 25.0

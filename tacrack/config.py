@@ -43,6 +43,11 @@ class SupportConfig:
     """whether faces lying on the table dry (our choice: they do not; the paper is silent)"""
     contact_stiffness_factor: float = 10.0
     """contact/anchor penalty stiffness as a multiple of the dry spring stiffness (resting only)"""
+    base_shear_strength: float = math.inf
+    """[dyn/cm^2] shear stress the clay's bond to the table carries before it slips
+    ('resting' support: each touching node's friction anchor holds at most this times its
+    share of the base area, and follows the node beyond it; a node lifted off the table
+    holds nothing). inf: the anchors never slip (docs/fracture.md, 'A base that slips')"""
     table_height: float = 3.0
     """height of the table top above the floor [cm]: a piece that breaks off without
     support (gravity on) falls as a rigid body to the floor at z = -table_height, over the
@@ -134,6 +139,10 @@ class SolverConfig:
     """dynamic: drying seconds per simulated second"""
     adaptive_step: bool = True
     """dynamic: recompute the step from the current stiffest spring every drying update"""
+    local_relax: bool = False
+    """static: after a break round relax first only near what it changed (the other nodes held,
+    the region grown until its edge is still), one global relaxation checking at the step's end
+    (docs/benchmarks.md, 'Break rounds')"""
 
 
 @dataclass(frozen=True)
@@ -262,6 +271,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "base_dries": "bool",
         "contact_stiffness_factor": "float (0, 1e6]",
         "table_height": "float (0, 1e4]",
+        "base_shear_strength": "float (0, inf]",
     },
     "drying": {
         "stiffness_law": "incremental | total",
@@ -293,6 +303,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "damping": "float? [0, inf)",
         "drying_speedup": "float [1, 1e12]",
         "adaptive_step": "bool",
+        "local_relax": "bool",
     },
     "geometry": {
         "kind": "box | voxels | cylinder | bowl | brick_with_hole | l_shape | mesh",

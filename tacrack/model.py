@@ -17,7 +17,7 @@ import numpy as np
 from tacrack.config import SceneConfig
 from tacrack.physics.lattice import Lattice
 from tacrack.physics.material import threshold_spread
-from tacrack.physics.supports import face_dries, initial_held, on_table_nodes
+from tacrack.physics.supports import base_area, face_dries, initial_held, on_table_nodes
 from tacrack.physics.topology import node_depth
 
 
@@ -51,6 +51,9 @@ class Model:
     node_on_table: np.ndarray
     node_anchor_k: np.ndarray
     """friction anchor stiffness per node [dyn/cm] (resting support)"""
+    node_anchor_cap: np.ndarray
+    """the most an anchor pulls [dyn] before the bond slips: support.base_shear_strength
+    times the node's share of the base area (1e300 where it never slips)"""
     held0: np.ndarray
     """held-component bit mask at the start (1 = x, 2 = y, 4 = z; 7 = glued)"""
     spring_breakable: np.ndarray
@@ -102,6 +105,10 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
     on_table = on_table_nodes(x0, table_x_max)
     held = initial_held(x0, on_table, config)
     anchor_k = np.where(on_table, contact_k, 0.0) if sup.kind == "resting" else np.zeros(len(x0))
+    anchor_cap = np.full(len(x0), 1e300)
+    if sup.kind == "resting" and math.isfinite(sup.base_shear_strength):
+        anchor_cap = np.where(on_table, sup.base_shear_strength * base_area(lattice, x0, table_x_max),
+                              1e300)
     sn = lattice.spring_nodes
     breakable = ~((held[sn[:, 0]] == 7) & (held[sn[:, 1]] == 7))
     weight = lattice.spring_share() if config.spring_weighting == "shared" else np.ones(len(sn))
@@ -119,8 +126,8 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
         return arr
 
     dev = SimpleNamespace(
-        x_rest=up(x0, vec=True), x_anchor=up(x0, vec=True), node_mass=up(lattice.node_mass),
-        node_anchor_k=up(anchor_k), csr_offset=up(off.astype(np.int32), ti.i32),
+        x_rest=up(x0, vec=True), node_mass=up(lattice.node_mass),
+        node_anchor_k=up(anchor_k), node_anchor_cap=up(anchor_cap), csr_offset=up(off.astype(np.int32), ti.i32),
         csr_neighbour=up(nbr, ti.i32), csr_spring=up(spr, ti.i32),
         spring_nodes=up(sn.astype(np.int32), ti.i32),
         spring_rest0=up(lattice.spring_rest_length), spring_spread=up(spread),
@@ -132,6 +139,7 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
         table_z=0.0, table_x_max=table_x_max, contact_k=contact_k,
         force_scale_floor=k_dry * h * 1e-9,
         damp_unit=float(clay.stiffness(1.0, h)) / float(lattice.node_mass.mean()),
-        x_rest=x0, node_on_table=on_table, node_anchor_k=anchor_k, held0=held,
+        x_rest=x0, node_on_table=on_table, node_anchor_k=anchor_k,
+        node_anchor_cap=anchor_cap, held0=held,
         spring_breakable=breakable, spring_spread=spread, spring_weight=weight,
         face_dries=dries, node_depth=node_depth(x0, h, skin), csr=(off, nbr, spr), dev=dev)

@@ -94,6 +94,9 @@ class Simulation:
         """nodes whose loads changed since the last relaxation took it (the ends of springs
         broken since; a stepper may relax near them first and clears it)"""
         self._moisture_wall = 0.0
+        self._slips = bool((self.model.node_anchor_cap < 1e300).any())
+        self.ever_slipped = np.zeros(self.lattice.node_count, dtype=bool)
+        """base nodes whose anchor has slipped at least once"""
         far = self.model.x_rest[:, 0].max()
         self._tip_nodes = np.nonzero(np.abs(self.model.x_rest[:, 0] - far) < 1e-9)[0]
 
@@ -128,9 +131,27 @@ class Simulation:
         for fn in self.observers:
             fn(event, **info)
 
+    def slip_round(self) -> int:
+        """Move the anchors of a base that slipped (``support.base_shear_strength``): the
+        relaxation capped their pull (``kernels._anchor_pull``); each such anchor now
+        follows its node to the offset that pulls exactly the cap, so the forces, and the
+        equilibrium, stay as they are (``supports.slip_anchors``). Returns how many."""
+        if not self._slips:
+            return 0
+        st, m = self.state, self.model
+        new, slipped = supports.slip_anchors(st.pull("x"), st.pull("node_anchor"),
+                                             m.node_anchor_k, m.node_anchor_cap)
+        n = int(slipped.sum())
+        if n:
+            st.set("node_anchor", new)
+            self.ever_slipped |= slipped
+        return n
+
     def break_round(self) -> int:
-        """Break what the fracture policy picks, within the per-step cap; returns the count."""
+        """Move the anchors of a base that slipped, then break what the fracture policy
+        picks, within the per-step cap; returns the springs broken."""
         s = self.config.solver
+        self.slip_round()
         over = fracture.select(s.fracture, self.mech.ratio(), self.lattice, self.model.csr,
                                s.local_radius)
         if len(over) == 0:

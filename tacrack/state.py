@@ -34,6 +34,9 @@ class Field:
 
 FIELDS = {
     "x": Field("node", "f8", "device", True, "positions [cm]"),
+    "node_anchor": Field("node", "f8", "device", True,
+                         "where each node's base friction anchor holds it [cm] (resting support; "
+                         "moves where the bond slips)"),
     "v": Field("node", "f8", "device", True, "velocities [cm/s] (dynamic solvers)"),
     "spring_rest": Field("spring", "f8", "device", doc="natural length L [cm]"),
     "spring_k": Field("spring", "f8", "device", doc="stiffness k [dyn/cm]"),
@@ -172,6 +175,7 @@ def new_state(model: Model) -> State:
     clay, lat = model.config.clay, model.lattice
     st = State(model)
     st.set("x", model.x_rest)
+    st.set("node_anchor", model.x_rest)
     st.set("v", np.zeros((model.node_count, 3)))
     st.set("spring_rest", lat.spring_rest_length)
     st.set("spring_k", float(clay.stiffness(1.0, lat.cell_size)) * model.spring_weight)

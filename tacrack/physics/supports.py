@@ -89,3 +89,31 @@ def hinged_nodes(lattice, tet_intact, held, anchor_k, frozen) -> np.ndarray:
     out = np.zeros(lattice.node_count, dtype=bool)
     out[lattice.tet_nodes[loose].ravel()] = True
     return out & ~frozen
+
+
+def base_area(lattice, x_rest: np.ndarray, table_x_max: float) -> np.ndarray:
+    """(N,) each node's share of the area [cm^2] the body rests on: a third of every
+    face on the table it belongs to."""
+    faces = np.nonzero(face_on_table(lattice, x_rest, table_x_max))[0]
+    tri = x_rest[lattice.face_nodes[faces]]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    out = np.zeros(len(x_rest))
+    np.add.at(out, lattice.face_nodes[faces].ravel(), np.repeat(area / 3.0, 3))
+    return out
+
+
+def slip_anchors(x: np.ndarray, anchor: np.ndarray, anchor_k: np.ndarray,
+                 capacity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The friction anchors after the bond slipped where it is overloaded (a return
+    mapping): an anchor whose elastic pull ``anchor_k |x - anchor|`` (horizontal) exceeds
+    ``capacity`` moves towards its node until that pull equals the capacity, which is what
+    the capped anchor pulled already. Returns (new anchors, the nodes that slipped)."""
+    d = x[:, :2] - anchor[:, :2]
+    pull = anchor_k * np.linalg.norm(d, axis=1)
+    cap = capacity
+    slipped = (anchor_k > 0) & (pull > cap)
+    out = anchor.copy()
+    if slipped.any():
+        keep = cap[slipped] / pull[slipped]  # the share of the offset the bond still holds
+        out[slipped, :2] = x[slipped, :2] - d[slipped] * keep[:, None]
+    return out, slipped

@@ -167,13 +167,15 @@ def _contact(z, xx, table_z, table_x_max):
 
 
 @ti.kernel
-def node_force(x: nd, x_anchor: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd,
-               csr_offset: nd, csr_spring: nd, spring_nodes: nd, spring_dir: nd,
-               spring_tension: nd, force: nd, partial: nd, gravity: ti.f64,
-               table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64) -> vec2:
-    """Net force on every node (springs, gravity, table contact, friction anchors);
-    returns (sum |f|^2, sum fscale^2) over free nodes, where a node's force
-    scale is the sum of the magnitudes of the forces acting on it."""
+def node_force(x: nd, x_anchor: nd, anchor_cap: nd, anchor_k_eff: nd, node_mass: nd,
+               node_fixed: nd, node_anchor_k: nd, csr_offset: nd, csr_spring: nd,
+               spring_nodes: nd, spring_dir: nd, spring_tension: nd, force: nd, partial: nd,
+               gravity: ti.f64, table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64) -> vec2:
+    """Net force on every node (springs, gravity, table contact, friction anchors, each
+    anchor's pull capped at ``anchor_cap``: ``_anchor_pull``); returns (sum |f|^2,
+    sum fscale^2) over free nodes, where a node's force scale is the sum of the
+    magnitudes of the forces acting on it. ``anchor_k_eff`` gets each anchor's
+    stiffness for the tangent: ka, or the secant cap / |d| of a slipping one."""
     n = x.shape[0]
     nb = (n + BLOCK - 1) // BLOCK
     for blk in range(nb):
@@ -194,9 +196,16 @@ def node_force(x: nd, x_anchor: nd, node_mass: nd, node_fixed: nd, node_anchor_k
                 f[2] -= node_mass[i] * gravity
                 pen = _contact(x[i][2], x[i][0], table_z, table_x_max)
                 f[2] += contact_k * pen
+                dx = x[i][0] - x_anchor[i][0]
+                dy = x[i][1] - x_anchor[i][1]
                 ka = node_anchor_k[i]
-                f[0] -= ka * (x[i][0] - x_anchor[i][0])
-                f[1] -= ka * (x[i][1] - x_anchor[i][1])
+                pull = _anchor_pull(dx, dy, ka, anchor_cap[i])
+                f[0] -= pull[0]
+                f[1] -= pull[1]
+                keff = ka
+                if ka * ka * (dx * dx + dy * dy) > anchor_cap[i] * anchor_cap[i]:
+                    keff = anchor_cap[i] / ti.sqrt(dx * dx + dy * dy)
+                anchor_k_eff[i] = keff
                 f = _mask(f, node_fixed[i])
                 s_res += f.dot(f)
                 s_scale += scale * scale
@@ -207,10 +216,23 @@ def node_force(x: nd, x_anchor: nd, node_mass: nd, node_fixed: nd, node_anchor_k
     return out
 
 
+@ti.func
+def _anchor_pull(dx, dy, ka, cap):
+    """(pull_x, pull_y, energy) of a friction anchor of stiffness ka offset by (dx, dy)
+    whose pull is capped at cap [dyn]: elastic, ka d, up to the cap; beyond it the pull
+    stays cap along d (the bond slips), energy cap |d| - cap^2 / (2 ka)."""
+    d2 = dx * dx + dy * dy
+    out = ti.Vector([ka * dx, ka * dy, 0.5 * ka * d2])
+    if ka > 0.0 and ka * ka * d2 > cap * cap:
+        r = ti.sqrt(d2)
+        out = ti.Vector([cap * dx / r, cap * dy / r, cap * r - 0.5 * cap * cap / ka])
+    return out
+
+
 @ti.kernel
-def total_energy(x: nd, x_anchor: nd, x_rest: nd, node_mass: nd, node_anchor_k: nd,
-                 spring_energy: nd, partial: nd, gravity: ti.f64, table_z: ti.f64,
-                 table_x_max: ti.f64, contact_k: ti.f64) -> ti.f64:
+def total_energy(x: nd, x_anchor: nd, anchor_cap: nd, x_rest: nd, node_mass: nd,
+                 node_anchor_k: nd, spring_energy: nd, partial: nd, gravity: ti.f64,
+                 table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64) -> ti.f64:
     """Elastic + gravitational (relative to the rest position) + contact + anchor energy [erg]."""
     ns = spring_energy.shape[0]
     nbs = (ns + BLOCK - 1) // BLOCK
@@ -225,11 +247,10 @@ def total_energy(x: nd, x_anchor: nd, x_rest: nd, node_mass: nd, node_anchor_k: 
             b = blk - nbs
             for i in range(b * BLOCK, ti.min(n, b * BLOCK + BLOCK)):
                 pen = _contact(x[i][2], x[i][0], table_z, table_x_max)
-                ka = node_anchor_k[i]
-                dx = x[i][0] - x_anchor[i][0]
-                dy = x[i][1] - x_anchor[i][1]
+                pull = _anchor_pull(x[i][0] - x_anchor[i][0], x[i][1] - x_anchor[i][1],
+                                    node_anchor_k[i], anchor_cap[i])
                 acc += (node_mass[i] * gravity * (x[i][2] - x_rest[i][2])
-                        + 0.5 * contact_k * pen * pen + 0.5 * ka * (dx * dx + dy * dy))
+                        + 0.5 * contact_k * pen * pen + pull[2])
         partial[blk, 0] = acc
     return _block_sum(partial, nbs + nbn, 0)
 

@@ -9,6 +9,7 @@ preconditioner, trial positions).
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 
 import numpy as np
 import taichi as ti
@@ -45,8 +46,15 @@ class Mechanics:
         self.force = _vec(n)
         """net node force after ``forces``"""
         self.partial = reduction_scratch(max(n, s))
+        self.anchor_k_eff = ti.ndarray(ti.f64, shape=n)
+        """each friction anchor's stiffness for the tangent, as the last ``forces`` found it
+        (the anchor's own, or the secant of one whose bond slips)"""
+        self.anchor_k_eff.from_numpy(np.asarray(model.node_anchor_k, dtype=np.float64))
         self._no_moisture = None
         self._no_gauge = None
+        self._hold = None
+        """(device mask, free count) of a solve with more nodes held (``holding``), or None"""
+        self._hold_dev = None
 
     # --- short names for the arrays the kernels take ------------------------------------
     @property
@@ -59,11 +67,27 @@ class Mechanics:
 
     @property
     def node_fixed(self):
-        return self.state.dev["node_fixed"]
+        return self.state.dev["node_fixed"] if self._hold is None else self._hold[0]
 
     @property
     def free_count(self) -> int:
-        return self.state.free_count
+        return self.state.free_count if self._hold is None else self._hold[1]
+
+    @contextmanager
+    def holding(self, held: np.ndarray):
+        """Within the block the kernels see the state's node mask with the ``held`` nodes
+        ((N,) bool) fully held as well (a solve over the rest alone); the state's own mask
+        is untouched and in force again after it."""
+        fixed = self.state.node_fixed()
+        fixed[held] = 7
+        if self._hold_dev is None:
+            self._hold_dev = ti.ndarray(ti.i32, shape=self.node_count)
+        self._hold_dev.from_numpy(fixed)
+        self._hold = (self._hold_dev, int((fixed != 7).sum()))
+        try:
+            yield
+        finally:
+            self._hold = None
 
     def table_args(self):
         m = self.model
@@ -119,7 +143,8 @@ class Mechanics:
         """Net node forces into ``self.force`` (after ``geometry``); returns
         (RMS force, RMS force scale) over free nodes."""
         m = self.model.dev
-        res = K.node_force(self.x if x is None else x, m.x_anchor, m.node_mass, self.node_fixed,
+        res = K.node_force(self.x if x is None else x, self.state.dev["node_anchor"],
+                           m.node_anchor_cap, self.anchor_k_eff, m.node_mass, self.node_fixed,
                            m.node_anchor_k, m.csr_offset, m.csr_spring, m.spring_nodes,
                            self.spring_dir, self.spring_tension, self.force, self.partial,
                            self.model.gravity, *self.table_args())
@@ -129,7 +154,8 @@ class Mechanics:
     def energy(self, x=None) -> float:
         """Total potential energy [erg] at x (after ``geometry(x)``)."""
         m = self.model.dev
-        return K.total_energy(self.x if x is None else x, m.x_anchor, m.x_rest, m.node_mass,
+        return K.total_energy(self.x if x is None else x, self.state.dev["node_anchor"],
+                              m.node_anchor_cap, m.x_rest, m.node_mass,
                               m.node_anchor_k, self.spring_energy, self.partial,
                               self.model.gravity, *self.table_args())
 
@@ -145,14 +171,14 @@ class Mechanics:
     def block_jacobi(self, precond, damp: float):
         """Inverse diagonal 3x3 blocks of K + damp M into ``precond``."""
         m = self.model.dev
-        K.block_jacobi(self.x, m.node_mass, self.node_fixed, m.node_anchor_k, m.csr_offset,
+        K.block_jacobi(self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
                        m.csr_spring, self.spring_dir, self.spring_ha, self.spring_hb, precond,
                        *self.table_args(), damp)
 
     def tangent_apply(self, p, q, damp: float) -> float:
         """q = (K + damp M) p; returns p . q."""
         m = self.model.dev
-        return K.tangent_apply(p, q, self.x, m.node_mass, self.node_fixed, m.node_anchor_k,
+        return K.tangent_apply(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
                                m.csr_offset, m.csr_neighbour, m.csr_spring, self.spring_dir,
                                self.spring_ha, self.spring_hb, self.partial, *self.table_args(),
                                damp)

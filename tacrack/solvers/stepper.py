@@ -56,7 +56,7 @@ def make_stepper(mech, solver_config) -> Stepper:
     settings = NewtonSettings.from_config(solver_config)
     if solver_config.method == "static":
         from tacrack.solvers.static import QuasiStatic
-        return QuasiStatic(mech, settings)
+        return QuasiStatic(mech, settings, local_relax=solver_config.local_relax)
     if solver_config.method == "dynamic":
         from tacrack.solvers.dynamic import ExplicitIntegrator
         return ExplicitIntegrator(mech, dt_factor=solver_config.dt_factor,
