@@ -6,13 +6,14 @@
     python -m tacrack.demo render out/cube       # re-render saved snapshots
     python -m tacrack.demo --resume out/cube     # continue a stopped run (or: resume out/cube)
     python -m tacrack.demo export out/cube --format vtu   # meshes for Blender / ParaView
+    python -m tacrack.demo plot out/cube         # metrics over drying time -> OUT/plot.png
 
 Errors in the input (unknown scene, bad value, malformed scene file, an output
 folder that holds an earlier run without --overwrite) print one line and exit with
 status 2; a run that fails later (a solver error, a full disk) prints one line, keeps
 every frame it has written and exits with status 1; SIGINT / SIGTERM stop it with one
 line and status 130 / 143. A stopped or failed run continues with --resume OUT
-(tacrack.recorder: the files are never torn; the checkpoint is the last snapshot).
+(tacrack.recorder: the files are never torn; the checkpoint is the last full snapshot).
 """
 from __future__ import annotations
 
@@ -95,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"scene name ({', '.join(SCENES)}), a scene file (.json), 'resume FOLDER' "
                         "to continue a stopped run, or "
                                  "'render' to re-render an output folder ('export FOLDER --format ply|obj|vtu' "
-                                 "writes meshes: see its --help)")
+                                 "writes meshes: see its --help; 'plot FOLDER' the metrics plot)")
     p.add_argument("folder", nargs="?", help="with 'render' / 'resume': the output folder")
     g = p.add_argument_group("scene")
     g.add_argument("--preset", default="default", choices=PRESETS,
