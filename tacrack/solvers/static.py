@@ -11,15 +11,33 @@ itself is ``tacrack.solvers.newton`` (shared with the implicit integrator). The
 block-Jacobi preconditioner is cheap and robust to the 12x skin/core stiffness
 contrast; the CG iteration count still grows with resolution (about linearly in
 n), which a multigrid preconditioner would remove (not built yet).
+
+Local relaxation (``solver.local_relax``): a break moves mostly its neighbourhood, so
+after a break round the lattice is first relaxed in a region around the nodes it
+disturbed (``host.disturbed``) with every other node held where it is
+(``Mechanics.holding``); the region starts ``LOCAL_RINGS`` rings of lattice neighbours
+wide and doubles its ring count while its edge still moves more than the relaxation's
+tolerance allows (see ``Region`` and ``QuasiStatic.relax_local``). The next break round
+runs on that lattice; before the drying step ends one global relaxation checks
+everything (and more break rounds follow if it moves springs past their threshold), so
+each step still ends in an equilibrium to the tolerance. The kernels still sweep the
+whole lattice in a local solve (held nodes cost a branch in the tangent product, the
+vector updates stay whole): what a local solve saves is CG iterations over the springs
+outside its region. Measured on cubes up to 32 a side (docs/benchmarks.md, 'Break
+rounds'), a break round's disturbance at the tolerance spans most of the lattice, so it
+is off by default.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from tacrack.physics.topology import fragments
 from tacrack.solvers.newton import NewtonPCG, NewtonResult, NewtonSettings, RelaxationError
 from tacrack.solvers.ops import Mechanics
 
-__all__ = ["QuasiStatic", "RelaxationError", "relax"]
+__all__ = ["QuasiStatic", "Region", "RelaxationError", "relax"]
 
 
 def relax(mech: Mechanics, *, tolerance: float, max_newton: int = 60, cg_tolerance: float = 0.1,
@@ -29,27 +47,100 @@ def relax(mech: Mechanics, *, tolerance: float, max_newton: int = 60, cg_toleran
     return NewtonPCG(mech, NewtonSettings(tolerance, max_newton, cg_tolerance, max_cg)).solve()
 
 
-class QuasiStatic:
-    """The stepper of ``solver.method = 'static'``: relax, break, relax, ..."""
+LOCAL_RINGS = 3
+"""rings of lattice neighbours around the disturbed nodes a local relaxation starts with"""
+LOCAL_GROWTH = 2.0
+"""a region whose edge still moves grows to this many times its rings"""
+LOCAL_MAX_FRACTION = 0.5
+"""a region that would hold more than this fraction of the free nodes is relaxed globally
+instead (the kernels sweep the whole lattice either way)"""
 
-    def __init__(self, mech: Mechanics, settings: NewtonSettings):
+
+def _neighbours(offsets: np.ndarray, neighbour: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """Every lattice neighbour of ``nodes`` (with repeats), through the node->spring CSR."""
+    start, stop = offsets[nodes], offsets[nodes + 1]
+    lens = stop - start
+    if lens.sum() == 0:
+        return np.zeros(0, dtype=np.int64)
+    first = np.repeat(start - np.cumsum(lens) + lens, lens)
+    return neighbour[first + np.arange(lens.sum())]
+
+
+class Region:
+    """Nodes by lattice distance (springs, over every lattice spring, broken or not) from
+    a set of seed nodes, found ring by ring as far as asked (breadth first)."""
+
+    def __init__(self, csr, seeds: np.ndarray):
+        self.offsets, self.neighbour = csr[0], csr[1]
+        self.dist = np.full(len(seeds), -1, dtype=np.int64)
+        """(N,) rings from the seeds (0: a seed), -1 beyond what was explored"""
+        self.frontier = np.nonzero(seeds)[0]
+        self.dist[self.frontier] = 0
+        self.reached = 0
+
+    def explore(self, rings: int):
+        """Distances known up to ``rings`` (or the seeds' whole connected part)."""
+        while self.reached < rings and len(self.frontier):
+            nb = np.unique(_neighbours(self.offsets, self.neighbour, self.frontier))
+            nb = nb[self.dist[nb] < 0]
+            self.reached += 1
+            self.dist[nb] = self.reached
+            self.frontier = nb
+
+    def inside(self, rings: int) -> np.ndarray:
+        """(N,) bool: within ``rings`` of a seed."""
+        self.explore(rings + 1)
+        return (self.dist >= 0) & (self.dist <= rings)
+
+    def ring(self, r: int) -> np.ndarray:
+        """(N,) bool: exactly ``r`` rings from the seeds."""
+        self.explore(r)
+        return self.dist == r
+
+
+class QuasiStatic:
+    """The stepper of ``solver.method = 'static'``: relax, break, relax, ... With
+    ``local_relax``: relax, break, relax locally, break, ..., relax globally (the check)."""
+
+    def __init__(self, mech: Mechanics, settings: NewtonSettings, *, local_relax: bool = False):
         self.mech = mech
         self.newton = NewtonPCG(mech, settings)
+        self.local_relax = local_relax
+        self.local_rings, self.local_growth = LOCAL_RINGS, LOCAL_GROWTH
+        self.local_max_fraction = LOCAL_MAX_FRACTION
+        self._start_rings = LOCAL_RINGS
+        """rings the next local relaxation starts with (what sufficed last time in this step)"""
+        self.last_local = []
+        """the last local relaxation's solves (rings, grown, region nodes, edge motion, outside
+        residual, their limit): tests, benchmarks"""
 
     def settle(self, host):
-        self.relax(host)  # under gravity, before drying starts
+        self.relax(host, role="settle")  # under gravity, before drying starts
 
     def step(self, host, hours: float):
-        self.relax(host)
-        while host.break_round():
-            self.relax(host)
+        self.relax(host, role="step")
+        self._start_rings = self.local_rings  # per step: a resumed run does the same
+        unchecked = False  # a local relaxation since the last global one
+        while True:
+            if host.break_round():
+                if self.local_relax:
+                    unchecked = self.relax_local(host)  # False: it relaxed globally
+                else:
+                    self.relax(host, role="break")
+            elif unchecked:
+                self.relax(host, role="check")  # the global check: more rounds if it moved any
+                unchecked = False
+            else:
+                break
 
-    def relax(self, host) -> NewtonResult:
+    def relax(self, host, role: str = "step") -> NewtonResult:
         """Bring the lattice to rest. A relaxation that stalls because the lattice is on
         its way through a large motion (a piece swinging down on a thin ligament) has
         springs past their threshold in its last iterate: those break, as they would
         during the swing, and the relaxation resumes. If nothing is past threshold,
-        pieces hanging by a hinge are frozen and it resumes; else the error stands."""
+        pieces hanging by a hinge are frozen and it resumes; else the error stands.
+        ``role`` (what the observers are told): 'settle', 'step' (after drying), 'break'
+        (after a break round), 'check' (after local relaxations)."""
         while True:
             try:
                 r = self.newton.solve()
@@ -68,5 +159,103 @@ class QuasiStatic:
                 host.break_springs(over)
                 continue
             host.count(r.newton_iterations, r.cg_iterations)
-            host.notify("relax", result=r)
+            host.disturbed[:] = False  # all taken into account
+            host.notify("relax", result=r, role=role, springs=self.mech.spring_count)
             return r
+
+    def relax_local(self, host) -> bool:
+        """Relax near the nodes the last break rounds disturbed, every other node held.
+
+        The disturbed nodes fall into clusters: the connected parts of the region
+        ``_start_rings`` (``LOCAL_RINGS`` at a step's first round) rings around them. Each
+        cluster in turn is relaxed in its own region, which grows (``LOCAL_GROWTH`` times
+        its rings) while, after its solve, either
+        - the motion at its edge: the largest |dx_i| k_i over its outermost ring (dx_i the
+          node's displacement in the solve, k_i the stiffness of its springs to the ring
+          outside: the force that motion puts on the held nodes), or
+        - the residual just outside: sqrt(sum_j |df_j|^2) over the held ring just outside
+          it (df_j the change of its net force in the solve)
+        is above the relaxation's tolerance scale: tolerance x sqrt(sum_i fscale_i^2) over
+        the lattice's free nodes (the residual the relaxation's own test, RMS(f) <=
+        tolerance RMS(fscale), accepts over the whole lattice), shared between the m
+        clusters as that over sqrt(m). Returns True when it relaxed locally (a global check
+        is due before the step ends), False when it relaxed globally instead (a region over
+        ``LOCAL_MAX_FRACTION`` of the free nodes, or a local solve that failed)."""
+        mech, st = self.mech, self.mech.state
+        free = st.node_fixed() != 7
+        seeds = host.disturbed & free
+        self.last_local = []
+        if not seeds.any():  # nothing free changed (the broken springs' ends were frozen)
+            host.disturbed[:] = False
+            return True
+        lat = mech.model.lattice
+        a, b = lat.spring_nodes.T
+        start = Region(mech.model.csr, seeds).inside(self._start_rings)
+        lab = fragments(lat.node_count, lat.spring_nodes, start[a] & start[b])
+        clusters = [seeds & (lab == c) for c in np.unique(lab[seeds])]
+        share = 1.0 / math.sqrt(len(clusters))
+        k_alive = st.pull("spring_k") * st.spring_alive
+        done = np.zeros_like(seeds)
+        for cluster in clusters:
+            cluster &= ~done  # a region grown over another cluster relaxed it too
+            if cluster.any():
+                inside = self._relax_region(host, cluster, free, k_alive, share)
+                if inside is None:
+                    return False
+                done |= inside
+        host.disturbed[:] = False
+        return True
+
+    def _relax_region(self, host, seeds, free, k_alive, share):
+        """One cluster's local relaxation (``relax_local``); its region's nodes, or None
+        when it relaxed globally instead."""
+        mech, st = self.mech, self.mech.state
+        a, b = mech.model.lattice.spring_nodes.T
+        region = Region(mech.model.csr, seeds)
+        tol = self.newton.settings.tolerance
+        n_free = int(free.sum())
+        rings, grown = self._start_rings, 0
+        while True:
+            inside = region.inside(rings)
+            solved = inside & free
+            n_inside = int(solved.sum())
+            info = {"rings": rings, "grown": grown, "nodes": n_inside}
+            if n_inside > self.local_max_fraction * n_free:
+                self._start_rings = rings  # later rounds of the step: no solve that is too small
+                self.last_local.append(dict(info, **{"global": True}))
+                self.relax(host, role="break")
+                return None
+            x0 = st.pull("x")
+            mech.geometry()
+            _, scale = mech.forces()
+            limit = share * tol * scale * math.sqrt(max(1, n_free))
+            f0 = mech.force.to_numpy()
+            with mech.holding(~inside):
+                try:
+                    r = self.newton.solve()
+                except RelaxationError as exc:  # a stall: the global relaxation sorts it out
+                    host.count(exc.newton_iterations, exc.cg_iterations)
+                    self.last_local.append(dict(info, **{"global": True}))
+                    self.relax(host, role="break")
+                    return None
+            host.count(r.newton_iterations, r.cg_iterations)
+            host.notify("relax", result=r, role="local", springs=int((solved[a] | solved[b]).sum()),
+                        rings=rings, nodes=n_inside, region=inside)
+            mech.forces()
+            df = mech.force.to_numpy() - f0
+            edge, outer = region.ring(rings), region.ring(rings + 1)
+            across = (edge[a] & outer[b]) | (outer[a] & edge[b])
+            n = len(free)
+            k_out = np.bincount(a[across], k_alive[across], n) + np.bincount(b[across], k_alive[across], n)
+            dx = np.linalg.norm(st.pull("x")[edge] - x0[edge], axis=1)
+            motion = float((k_out[edge] * dx).max()) if edge.any() else 0.0
+            outside = float(np.sqrt((df[outer] ** 2).sum()))
+            info.update(motion=motion, outside=outside, limit=limit, ok=motion <= limit and outside <= limit)
+            self.last_local.append(dict(info, **{"global": False}))
+            if info["ok"]:
+                # the step's next round starts from these rings, or fewer if they were plenty
+                self._start_rings = (rings if grown else
+                                     max(self.local_rings, int(round(rings / self.local_growth))))
+                return inside
+            rings = max(rings + 1, int(round(rings * self.local_growth)))
+            grown += 1
