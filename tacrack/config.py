@@ -43,6 +43,11 @@ class SupportConfig:
     """whether faces lying on the table dry (our choice: they do not; the paper is silent)"""
     contact_stiffness_factor: float = 10.0
     """contact/anchor penalty stiffness as a multiple of the dry spring stiffness (resting only)"""
+    base_shear_stiffness: float = math.inf
+    """[dyn/cm^3] shear stiffness per area of the clay's bond to the table ('resting'
+    support): each touching node's friction anchor gets this times its share of the base
+    area, the same compliant base at any h. inf: the anchor stiffness is
+    contact_stiffness_factor x the dry spring stiffness per node, as before"""
     base_shear_strength: float = math.inf
     """[dyn/cm^2] shear stress the clay's bond to the table carries before it slips
     ('resting' support: each touching node's friction anchor holds at most this times its
@@ -272,6 +277,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "contact_stiffness_factor": "float (0, 1e6]",
         "table_height": "float (0, 1e4]",
         "base_shear_strength": "float (0, inf]",
+        "base_shear_stiffness": "float (0, inf]",
     },
     "drying": {
         "stiffness_law": "incremental | total",

@@ -105,6 +105,9 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
     on_table = on_table_nodes(x0, table_x_max)
     held = initial_held(x0, on_table, config)
     anchor_k = np.where(on_table, contact_k, 0.0) if sup.kind == "resting" else np.zeros(len(x0))
+    if sup.kind == "resting" and math.isfinite(sup.base_shear_stiffness):
+        # a per-area shear stiffness: the same compliant base at any h
+        anchor_k = np.where(on_table, sup.base_shear_stiffness * base_area(lattice, x0, table_x_max), 0.0)
     anchor_cap = np.full(len(x0), 1e300)
     if sup.kind == "resting" and math.isfinite(sup.base_shear_strength):
         anchor_cap = np.where(on_table, sup.base_shear_strength * base_area(lattice, x0, table_x_max),

@@ -119,3 +119,17 @@ def test_an_unbreakable_bond_changes_nothing():
     assert np.array_equal(a.state.pull("x"), b.state.pull("x"))
     assert np.array_equal(b.state.pull("node_anchor"), b.model.x_rest)
     assert not b.ever_slipped.any()
+
+
+def test_a_per_area_base_stiffness_is_the_same_base_at_any_h():
+    """support.base_shear_stiffness k_s [dyn/cm^3]: an anchor gets k_s times its share of
+    the base area, so the base's stiffness per area, summed over the nodes, is k_s times
+    the base's area at every h (exactly, up to rounding)."""
+    for h in (0.5, 0.25):
+        cfg = with_changes(_layer(math.inf), cell_size=h,
+                           **{"support.base_shear_stiffness": 2.0e7})
+        sim = Simulation(cfg)
+        area = cfg.size[0] * cfg.size[1]
+        assert sim.model.node_anchor_k.sum() == pytest.approx(2.0e7 * area, rel=1e-12)
+        interior = sim.model.node_anchor_k[sim.model.node_anchor_k > 0].max()
+        assert interior == pytest.approx(2.0e7 * h * h, rel=1e-12)
