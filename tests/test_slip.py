@@ -131,5 +131,5 @@ def test_a_per_area_base_stiffness_is_the_same_base_at_any_h():
         sim = Simulation(cfg)
         area = cfg.size[0] * cfg.size[1]
         assert sim.model.node_anchor_k.sum() == pytest.approx(2.0e7 * area, rel=1e-12)
-        interior = sim.model.node_anchor_k[sim.model.node_anchor_k > 0].max()
-        assert interior == pytest.approx(2.0e7 * h * h, rel=1e-12)
+        share = supports.base_area(sim.lattice, sim.model.x_rest, sim.model.table_x_max)
+        assert np.allclose(sim.model.node_anchor_k, 2.0e7 * share, rtol=1e-12, atol=0)
