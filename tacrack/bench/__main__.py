@@ -7,6 +7,7 @@ Subcommands (``spring`` when none is given); each has ``--quick`` and ``--out``
   accuracy   accuracy-speed sweep of solver settings on the tiny cube and plate
   stability  explicit step stability map, Gershgorin vs true limit, adaptive and implicit runs
   scaling    cost of cube runs against resolution n
+  breaks     relaxation work per break round, global against local (solver.local_relax)
   render     renderer frames/s (tacrack.bench.render)
   all        everything above except render
 """
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 import sys
 
-COMMANDS = ("spring", "accuracy", "stability", "scaling", "render", "all")
+COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "render", "all")
 
 
 def _init_taichi():
@@ -50,7 +51,7 @@ def main(argv=None):
 
 def _dispatch(cmd, argv):
     if cmd == "all":
-        for sub in ("spring", "stability", "accuracy", "scaling"):
+        for sub in ("spring", "stability", "accuracy", "scaling", "breaks"):
             print(f"\n===== {sub} =====")
             _dispatch(sub, argv)
         return
@@ -62,6 +63,8 @@ def _dispatch(cmd, argv):
         from tacrack.bench import stability as mod
     elif cmd == "scaling":
         from tacrack.bench import scaling as mod
+    elif cmd == "breaks":
+        from tacrack.bench import breaks as mod
     mod.main(argv)
 
 

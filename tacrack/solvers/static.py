@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from tacrack.physics.topology import fragments
-from tacrack.solvers.newton import NewtonPCG, NewtonResult, NewtonSettings, RelaxationError
+from tacrack.solvers.newton import NewtonPCG, NewtonResult, NewtonSettings, Problem, RelaxationError
 from tacrack.solvers.ops import Mechanics
 
 __all__ = ["QuasiStatic", "Region", "RelaxationError", "relax"]
@@ -96,6 +96,21 @@ class Region:
         """(N,) bool: exactly ``r`` rings from the seeds."""
         self.explore(r)
         return self.dist == r
+
+
+class LocalProblem(Problem):
+    """The quasi-static problem over a region (the other nodes held), converged to a fixed
+    budget instead of a relative residual: sqrt(sum over the region of |f|^2) <= tolerance x
+    ``budget``, the budget a share of the whole lattice's summed force scale (the residual
+    the global test accepts), so a region meets the global test's residual, not a tighter
+    one relative to its own, smaller scale."""
+
+    def __init__(self, budget: float):
+        self.budget = budget
+
+    def residual(self, mech):
+        res, _ = mech.forces()
+        return res * math.sqrt(max(1, mech.free_count)), self.budget
 
 
 class QuasiStatic:
@@ -178,9 +193,14 @@ class QuasiStatic:
         is above the relaxation's tolerance scale: tolerance x sqrt(sum_i fscale_i^2) over
         the lattice's free nodes (the residual the relaxation's own test, RMS(f) <=
         tolerance RMS(fscale), accepts over the whole lattice), shared between the m
-        clusters as that over sqrt(m). Returns True when it relaxed locally (a global check
-        is due before the step ends), False when it relaxed globally instead (a region over
-        ``LOCAL_MAX_FRACTION`` of the free nodes, or a local solve that failed)."""
+        clusters as that over sqrt(m). A region's own solve ends when sqrt(sum |f|^2) over
+        it is within that scale / sqrt(2) (``LocalProblem``: the global test's residual, not
+        one relative to the region's smaller scale).
+        Returns True when it relaxed locally (a global check is due before the step ends),
+        False when it relaxed globally instead (a region over ``LOCAL_MAX_FRACTION`` of the
+        free nodes, or a local solve that failed). Observers see each local solve as a
+        'relax' event with role 'local', its region (``region``, (N,) bool), the springs it
+        visits and these measures."""
         mech, st = self.mech, self.mech.state
         free = st.node_fixed() != 7
         seeds = host.disturbed & free
@@ -195,20 +215,21 @@ class QuasiStatic:
         clusters = [seeds & (lab == c) for c in np.unique(lab[seeds])]
         share = 1.0 / math.sqrt(len(clusters))
         k_alive = st.pull("spring_k") * st.spring_alive
-        done = np.zeros_like(seeds)
+        pending = seeds.copy()
         for cluster in clusters:
-            cluster &= ~done  # a region grown over another cluster relaxed it too
+            cluster &= pending  # a region grown over another cluster relaxed it too
             if cluster.any():
-                inside = self._relax_region(host, cluster, free, k_alive, share)
+                inside = self._relax_region(host, cluster, pending, free, k_alive, share)
                 if inside is None:
                     return False
-                done |= inside
+                pending &= ~inside
         host.disturbed[:] = False
         return True
 
-    def _relax_region(self, host, seeds, free, k_alive, share):
+    def _relax_region(self, host, seeds, pending, free, k_alive, share):
         """One cluster's local relaxation (``relax_local``); its region's nodes, or None
-        when it relaxed globally instead."""
+        when it relaxed globally instead. A region grown over disturbed nodes of clusters
+        still ``pending`` takes them in as its own (its rings then count from them too)."""
         mech, st = self.mech, self.mech.state
         a, b = mech.model.lattice.spring_nodes.T
         region = Region(mech.model.csr, seeds)
@@ -217,6 +238,10 @@ class QuasiStatic:
         rings, grown = self._start_rings, 0
         while True:
             inside = region.inside(rings)
+            while (pending & inside & ~seeds).any():
+                seeds = seeds | (pending & inside)
+                region = Region(mech.model.csr, seeds)
+                inside = region.inside(rings)
             solved = inside & free
             n_inside = int(solved.sum())
             info = {"rings": rings, "grown": grown, "nodes": n_inside}
@@ -228,30 +253,33 @@ class QuasiStatic:
             x0 = st.pull("x")
             mech.geometry()
             _, scale = mech.forces()
-            limit = share * tol * scale * math.sqrt(max(1, n_free))
+            budget = share * scale * math.sqrt(max(1, n_free))  # sqrt(sum fscale^2) x share
+            limit = tol * budget
             f0 = mech.force.to_numpy()
-            with mech.holding(~inside):
-                try:
-                    r = self.newton.solve()
-                except RelaxationError as exc:  # a stall: the global relaxation sorts it out
-                    host.count(exc.newton_iterations, exc.cg_iterations)
-                    self.last_local.append(dict(info, **{"global": True}))
-                    self.relax(host, role="break")
-                    return None
+            try:
+                with mech.holding(~inside):
+                    r = self.newton.solve(LocalProblem(budget / math.sqrt(2.0)))
+            except RelaxationError as exc:  # a stall: the global relaxation sorts it out
+                host.count(exc.newton_iterations, exc.cg_iterations)
+                self.last_local.append(dict(info, **{"global": True}))
+                self.relax(host, role="break")
+                return None
             host.count(r.newton_iterations, r.cg_iterations)
-            host.notify("relax", result=r, role="local", springs=int((solved[a] | solved[b]).sum()),
-                        rings=rings, nodes=n_inside, region=inside)
-            mech.forces()
+            mech.forces()  # the whole lattice's net forces again (the region's solve is done)
             df = mech.force.to_numpy() - f0
             edge, outer = region.ring(rings), region.ring(rings + 1)
             across = (edge[a] & outer[b]) | (outer[a] & edge[b])
             n = len(free)
-            k_out = np.bincount(a[across], k_alive[across], n) + np.bincount(b[across], k_alive[across], n)
+            k_out = (np.bincount(a[across], k_alive[across], n)
+                     + np.bincount(b[across], k_alive[across], n))
             dx = np.linalg.norm(st.pull("x")[edge] - x0[edge], axis=1)
             motion = float((k_out[edge] * dx).max()) if edge.any() else 0.0
             outside = float(np.sqrt((df[outer] ** 2).sum()))
-            info.update(motion=motion, outside=outside, limit=limit, ok=motion <= limit and outside <= limit)
+            info.update(motion=motion, outside=outside, limit=limit,
+                        ok=motion <= limit and outside <= limit,
+                        springs=int((solved[a] | solved[b]).sum()))
             self.last_local.append(dict(info, **{"global": False}))
+            host.notify("relax", result=r, role="local", region=inside, **info)
             if info["ok"]:
                 # the step's next round starts from these rings, or fewer if they were plenty
                 self._start_rings = (rings if grown else
