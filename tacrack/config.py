@@ -146,8 +146,9 @@ class SolverConfig:
     """dynamic: recompute the step from the current stiffest spring every drying update"""
     local_relax: bool = False
     """static: after a break round relax first only near what it changed (the other nodes held,
-    the region grown until its edge is still), one global relaxation checking at the step's end
-    (docs/benchmarks.md, 'Break rounds')"""
+    the region grown until its edge is still), one global relaxation checking at the step's end.
+    Off by default: on cubes up to 32 a side it saves no work (a round's regions pass half the
+    lattice) and keeps the crack statistics (docs/benchmarks.md, 'Break rounds')"""
 
 
 @dataclass(frozen=True)
