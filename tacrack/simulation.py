@@ -225,12 +225,18 @@ class Simulation:
             # the whole piece, nodes frozen before (as a hinge) included: it falls as one
             nodes = np.nonzero(lab == p)[0]
             start = x[nodes].copy()
-            # the quasi-static body meets the table only at its top: an overhang that hangs
-            # down past the edge can reach under it. Released there, the piece would start
-            # inside the block; it starts beside it instead, moved out along +x.
+            # the quasi-static body meets the table only at its top (and a resting one sinks
+            # into it by the contact's penalty): an overhang that hangs down past the edge
+            # can reach under it. Released there, the piece would start inside the block; it
+            # starts beside it or on it instead, moved out the shorter way (+x or +z).
             under = (start[:, 2] < table.z_top) & (start[:, 0] < table.x_max)
             if under.any():
-                start[:, 0] += table.x_max - start[under, 0].min() + 1e-6 * lat.cell_size
+                out_x = table.x_max - start[under, 0].min()  # inf for an endless table
+                out_z = table.z_top - start[under, 2].min()
+                if out_x < out_z:
+                    start[:, 0] += out_x + 1e-6 * lat.cell_size
+                else:
+                    start[:, 2] += out_z + 1e-6 * lat.cell_size
             res = fall(start, lat.node_mass[nodes], table, gravity=m.gravity)
             self.result.falls.append(FallEvent(self.t, nodes, start, res))
             x[nodes] = res.final_points
