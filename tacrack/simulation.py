@@ -191,6 +191,12 @@ class Simulation:
             self._freeze(fell, "fell", quiet=True)  # _drop said where they came to rest
             loose &= ~fell
         self._freeze(loose, "broke off without support")
+        # a node left without any spring carries nothing and is carried by nothing: on a
+        # resting base its anchor and the one-sided contact alone leave it all but free,
+        # which stalls the relaxation (docs/fracture.md); it stays where it is
+        alive_ends = self.lattice.spring_nodes[st.spring_alive].ravel()
+        lone = (np.bincount(alive_ends, minlength=self.lattice.node_count) == 0) & ~st.node_frozen
+        self._freeze(lone, "left without springs", quiet=True)
         st.sync()
         self.notify("break", springs=springs, released=released)
 
