@@ -385,10 +385,7 @@ class Recorder:
         remove_files(later + temps + derived_files(out), folders=_own_folders(out)[1:])
         if not checkpoint.lattice_ok:
             _save_npz(out / "lattice.npz", lattice_arrays(model))
-        # a stop between a frame and the rewriting of the one FULL_FRAMES before it left
-        # that one whole: compact every frame a run never stopped would have by now
-        for index in range(checkpoint.index - FULL_FRAMES + 1):
-            rec._demote(index)
+        compact_before(out, checkpoint.index)
         return rec
 
     def _write_metrics(self, *, whole: bool = False):
@@ -437,17 +434,8 @@ class Recorder:
 
     def _demote(self, index: int):
         """Rewrite frame ``index`` compact (once FULL_FRAMES newer ones hold the state)."""
-        if index < 0:
-            return
-        path = self._dir / "snapshots" / f"frame_{index:05d}.npz"
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                if "compact" in z.files:
-                    return
-                snap = {k: np.asarray(z[k]) for k in z.files}
-        except Exception:  # noqa: BLE001 - a damaged or missing frame stays as it is
-            return
-        _save_npz(path, compact_snapshot(snap))
+        if index >= 0:
+            demote_frame(self._dir / "snapshots" / f"frame_{index:05d}.npz")
 
     def _drop_staging(self):
         """A replacing run that ends before its first frame: the earlier run stays."""
@@ -603,6 +591,26 @@ _NEEDED = ("time_h", "scene", "released_springs", "node_position", "node_velocit
            "spring_k", "spring_threshold", "spring_ratio_a", "spring_alive", "spring_surface",
            "spring_exposed_time", "spring_broken", "spring_released", "node_held", "node_frozen",
            "tet_intact", "face_intact_tets")
+
+
+def demote_frame(path: Path) -> None:
+    """Rewrite one snapshot file compact (a damaged, missing or compact one stays as it is)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "compact" in z.files:
+                return
+            snap = {k: np.asarray(z[k]) for k in z.files}
+    except Exception:  # noqa: BLE001
+        return
+    _save_npz(path, compact_snapshot(snap))
+
+
+def compact_before(folder, index: int) -> None:
+    """Compact every frame a run that never stopped would have compacted once it wrote
+    frame ``index`` (all but the newest FULL_FRAMES): a stop between a frame and the
+    rewriting of the one FULL_FRAMES before it left that one whole."""
+    for k in range(index - FULL_FRAMES + 1):
+        demote_frame(Path(folder) / "snapshots" / f"frame_{k:05d}.npz")
 
 
 def _read_whole(path: Path) -> dict:

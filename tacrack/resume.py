@@ -28,7 +28,7 @@ def resume(cls, folder, *, log=None, observers=()):
     reached its hours) when the folder cannot be continued."""
     from tacrack.config import ConfigError
     from tacrack.recorder import (Recorder, ResumeError, RunComplete, commit_staging,
-                                  find_checkpoint, lattice_matches)
+                                  compact_before, find_checkpoint, lattice_matches)
     commit_staging(folder)  # a replacement stopped half way: finish it (or drop it)
     cp = find_checkpoint(folder)
     try:
@@ -39,6 +39,7 @@ def resume(cls, folder, *, log=None, observers=()):
         raise ResumeError(f"the scene saved in {cp.path} does not load back as saved "
                           "(written by another version?)")
     if cp.time_h >= cfg.hours - 1e-9:
+        compact_before(folder, cp.index)  # finish what a stop after the last frame left
         raise RunComplete(f"{folder} has run its {cfg.hours:g} h already "
                           f"({cp.index + 1} frames): nothing to resume")
     geometry = getattr(cfg, "geometry", None)

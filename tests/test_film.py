@@ -221,3 +221,29 @@ def test_the_film_plays_the_fall(cut_plate):
     assert np.allclose(after, f.result.final_points, atol=1e-9)
     before = tl.at(0.5).node_position[f.nodes]  # hangs over the edge, above the floor
     assert before[:, 2].min() > -cfg.support.table_height + cfg.cell_size
+
+
+def test_a_stop_before_the_last_compaction_is_finished_by_resume(tmp_path, monkeypatch):
+    """A kill after the last frame but before the frame FULL_FRAMES back was compacted
+    leaves that one whole; resume finds the run complete and compacts it, so the folder is
+    byte for byte the one of a run never stopped."""
+    cfg = get_scene("cube", "tiny")
+    Simulation(cfg, out_dir=tmp_path / "ref").run()
+    skipped = []
+    real = recorder.demote_frame
+
+    def flaky(path):
+        if path.name == "frame_00002.npz":  # the last one a 6-frame run compacts
+            skipped.append(path)
+            return
+        real(path)
+    monkeypatch.setattr(recorder, "demote_frame", flaky)
+    Simulation(cfg, out_dir=tmp_path / "run").run()
+    monkeypatch.setattr(recorder, "demote_frame", real)
+    assert skipped
+    with np.load(tmp_path / "run" / "snapshots" / "frame_00002.npz") as z:
+        assert "compact" not in z.files
+    with pytest.raises(recorder.RunComplete):
+        Simulation.resume(tmp_path / "run")
+    for p in _snaps(tmp_path / "ref"):
+        assert (tmp_path / "run" / "snapshots" / p.name).read_bytes() == p.read_bytes(), p.name
