@@ -134,6 +134,11 @@ class SolverConfig:
     """largest relative PCG residual per Newton step (the forcing term is min(this, relative force residual), but no tighter than the tolerance needs)"""
     max_cg: int = 4000
     """PCG iterations per Newton step"""
+    cg_check_every: int = 16
+    """PCG iterations between the host's looks at its scalars (alpha, beta and the stopping
+    test stay on the device: a few round trips per solve, which a GPU needs; on the CPU 7 %
+    faster than a round trip per iteration, docs/benchmarks.md); 0 = the host loop, two
+    round trips per iteration. Every value gives the same iterates bit for bit"""
     max_breaks_per_step: int = 5000
     """breaks allowed in one drying step; hitting it is reported in the metrics and the log"""
     dt_factor: float = 0.5
@@ -305,6 +310,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "max_newton": "int [1, 1000000]",
         "cg_tolerance": "float (0, 1)",
         "max_cg": "int [1, 10000000]",
+        "cg_check_every": "int [0, 100000]",
         "max_breaks_per_step": "int [1, inf)",
         "dt_factor": "float (0, 1e6]",
         "damping": "float? [0, inf)",

@@ -9,13 +9,14 @@ Subcommands (``spring`` when none is given); each has ``--quick`` and ``--out``
   scaling    cost of cube runs against resolution n
   breaks     relaxation work per break round, global against local (solver.local_relax)
   render     renderer frames/s (tacrack.bench.render)
+  gpu        cubes 64^3 and 128^3, 25 h, on --arch cuda (prepared; tacrack.bench.gpu)
   all        everything above except render
 """
 from __future__ import annotations
 
 import sys
 
-COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "render", "all")
+COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "render", "gpu", "all")
 
 
 def _init_taichi():
@@ -41,6 +42,9 @@ def main(argv=None):
         from tacrack.bench import render  # lazily: it initialises Taichi itself
         render.main(argv)
         return 0
+    if cmd == "gpu":
+        from tacrack.bench import gpu  # it initialises Taichi on its --arch itself
+        return gpu.main(argv)
     if any(a in ("-h", "--help") for a in argv):
         _dispatch(cmd, argv)  # argparse prints help and exits
         return 0

@@ -330,21 +330,97 @@ def tangent_apply(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_ancho
     for blk in range(nb):
         acc = 0.0
         for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-            y = ti.Vector([0.0, 0.0, 0.0])
-            if node_fixed[i] != 7:
-                pi = p[i]
-                for e in range(csr_offset[i], csr_offset[i + 1]):
-                    s = csr_spring[e]
-                    dp = pi - p[csr_neighbour[e]]
-                    d = spring_dir[s]
-                    y += spring_ha[s] * dp + (spring_hb[s] * d.dot(dp)) * d
-                y += _node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, node_anchor_k[i]) * pi
-                y += (damp * node_mass[i]) * pi
-                y = _mask(y, node_fixed[i])
-                acc += pi.dot(y)
+            y = _tangent_row(i, p, x, node_mass, node_fixed, node_anchor_k, csr_offset,
+                             csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
+                             table_z, table_x_max, contact_k, damp)
+            acc += p[i].dot(y)
             q[i] = y
         partial[blk, 0] = acc
     return _block_sum(partial, nb, 0)
+
+
+@ti.func
+def _tangent_row(i, p: ti.template(), x: ti.template(), node_mass: ti.template(),
+                 node_fixed: ti.template(), node_anchor_k: ti.template(),
+                 csr_offset: ti.template(), csr_neighbour: ti.template(),
+                 csr_spring: ti.template(), spring_dir: ti.template(), spring_ha: ti.template(),
+                 spring_hb: ti.template(), table_z, table_x_max, contact_k, damp):
+    """Row i of (K + damp M) p (zero for a fully held node)."""
+    y = ti.Vector([0.0, 0.0, 0.0])
+    if node_fixed[i] != 7:
+        pi = p[i]
+        for e in range(csr_offset[i], csr_offset[i + 1]):
+            s = csr_spring[e]
+            dp = pi - p[csr_neighbour[e]]
+            d = spring_dir[s]
+            y += spring_ha[s] * dp + (spring_hb[s] * d.dot(dp)) * d
+        y += _node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, node_anchor_k[i]) * pi
+        y += (damp * node_mass[i]) * pi
+        y = _mask(y, node_fixed[i])
+    return y
+
+
+# --- PCG with its scalars on the device (no host round trip per iteration) ---------------
+# cg_scalars layout: 0 r.z, 1 p.q, 2 target r.z, 3 state (0 running, 1 converged, 2 zero
+# curvature, 3 negative curvature), 4 iterations done. A stopped solve's further launches do
+# nothing, so the host may look at the state only every few iterations and still get, bit
+# for bit, what a check after every iteration gives.
+CG_RZ, CG_PQ, CG_TARGET, CG_STATE, CG_ITERS = 0, 1, 2, 3, 4
+
+
+@ti.kernel
+def tangent_apply_dev(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd,
+                      csr_offset: nd, csr_neighbour: nd, csr_spring: nd, spring_dir: nd,
+                      spring_ha: nd, spring_hb: nd, partial: nd, scal: nd, table_z: ti.f64,
+                      table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
+    """``tangent_apply`` of a running device-scalar PCG: p . q into scal[CG_PQ]."""
+    n = x.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        if scal[CG_STATE] == 0.0:
+            acc = 0.0
+            for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+                y = _tangent_row(i, p, x, node_mass, node_fixed, node_anchor_k, csr_offset,
+                                 csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
+                                 table_z, table_x_max, contact_k, damp)
+                acc += p[i].dot(y)
+                q[i] = y
+            partial[blk, 0] = acc
+    if scal[CG_STATE] == 0.0:
+        scal[CG_PQ] = _block_sum(partial, nb, 0)
+        if scal[CG_PQ] <= 0.0:  # zero stiffness (a loose node) or negative curvature
+            scal[CG_STATE] = 2.0 if scal[CG_PQ] == 0.0 else 3.0
+
+
+@ti.kernel
+def cg_update_dev(u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd, partial: nd, scal: nd):
+    """``cg_update`` of a running device-scalar PCG, alpha = r.z / p.q taken on the device;
+    stops the solve (state 1) once r.z reaches its target."""
+    n = r.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        if scal[CG_STATE] == 0.0:
+            alpha = scal[CG_RZ] / scal[CG_PQ]
+            acc = 0.0
+            for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+                u[i] += alpha * p[i]
+                ri = r[i] - alpha * q[i]
+                r[i] = ri
+                zi = precond[i] @ ri
+                z[i] = zi
+                acc += ri.dot(zi)
+            partial[blk, 0] = acc
+    if scal[CG_STATE] == 0.0:
+        rz = _block_sum(partial, nb, 0)
+        partial[nb, 1] = rz / scal[CG_RZ]
+        scal[CG_RZ] = rz
+        scal[CG_ITERS] += 1.0
+        if rz <= scal[CG_TARGET]:
+            scal[CG_STATE] = 1.0
+            partial[nb, 1] = 0.0  # converged: p is not used again
+    for i in z:
+        if scal[CG_STATE] == 0.0:
+            p[i] = z[i] + partial[nb, 1] * p[i]
 
 
 @ti.kernel

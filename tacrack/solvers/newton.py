@@ -24,6 +24,7 @@ import math
 import os
 from dataclasses import dataclass, field
 
+import numpy as np
 import taichi as ti
 
 from tacrack.solvers import kernels as K
@@ -51,10 +52,14 @@ class NewtonSettings:
     max_newton: int = 60
     cg_tolerance: float = 0.1
     max_cg: int = 4000
+    cg_check_every: int = 16
+    """PCG iterations between looks at its scalars (the device-scalar PCG); 0 = the host
+    loop, two round trips per iteration: the same iterates bit for bit"""
 
     @staticmethod
     def from_config(solver) -> "NewtonSettings":
-        return NewtonSettings(solver.tolerance, solver.max_newton, solver.cg_tolerance, solver.max_cg)
+        return NewtonSettings(solver.tolerance, solver.max_newton, solver.cg_tolerance, solver.max_cg,
+                              solver.cg_check_every)
 
 
 @dataclass
@@ -102,6 +107,12 @@ class NewtonPCG:
         self.precond = ti.Matrix.ndarray(3, 3, ti.f64, shape=n)
         self.cg_u, self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.x_trial = (
             ti.Vector.ndarray(3, ti.f64, shape=n) for _ in range(6))
+        self.check_every = int(settings.cg_check_every)
+        """0: the host PCG (a round trip per iteration); k: the device-scalar PCG, looked at
+        every k iterations"""
+        self.cg_scalars = ti.ndarray(ti.f64, shape=8) if self.check_every else None
+        self.host_syncs = 0
+        """host round trips the PCG made (counted for the GPU path's benchmark)"""
 
     def solve(self, problem: Problem | None = None) -> NewtonResult:
         """Bring the state's x to a stationary point of Phi from where it is (warm start).
@@ -185,8 +196,11 @@ class NewtonPCG:
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
         r.copy_from(rhs)
         rz = K.cg_start(r, self.precond, z, p, u, mech.partial)
+        self.host_syncs += 1
         if rz <= 0.0:
             return u, 0, False
+        if self.check_every:
+            return self._pcg_device(rz, eta, damp)
         target = (eta * eta) * rz
         it = 0
         while it < self.settings.max_cg:
@@ -195,8 +209,31 @@ class NewtonPCG:
                 return u, it, pq < 0.0  # zero stiffness (a loose node): stop with what we have
             alpha = rz / pq
             rz_new = K.cg_update(alpha, rz, u, p, r, q, self.precond, z, mech.partial)
+            self.host_syncs += 2
             it += 1
             if rz_new <= target:
                 break
             rz = rz_new
         return u, it, False
+
+    def _pcg_device(self, rz: float, eta: float, damp: float):
+        """The PCG loop with alpha, beta and the stopping test on the device
+        (``kernels.cg_update_dev``): the host looks at the scalars every ``check_every``
+        launches, and launches past the stop do nothing, so the iterates are those of the
+        host loop. Returns (u, iterations, met negative curvature)."""
+        mech, scal = self.mech, self.cg_scalars
+        r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
+        init = np.zeros(8)
+        init[K.CG_RZ], init[K.CG_TARGET] = rz, (eta * eta) * rz
+        scal.from_numpy(init)
+        launched, s = 0, init
+        while launched < self.settings.max_cg:
+            mech.tangent_apply_dev(p, q, damp, scal)
+            K.cg_update_dev(u, p, r, q, self.precond, z, mech.partial, scal)
+            launched += 1
+            if launched % self.check_every == 0 or launched == self.settings.max_cg:
+                s = scal.to_numpy()
+                self.host_syncs += 1
+                if s[K.CG_STATE] != 0.0:
+                    break
+        return u, int(s[K.CG_ITERS]), bool(s[K.CG_STATE] == 3.0)

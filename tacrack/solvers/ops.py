@@ -183,6 +183,14 @@ class Mechanics:
                                self.spring_ha, self.spring_hb, self.partial, *self.table_args(),
                                damp)
 
+    def tangent_apply_dev(self, p, q, damp: float, scal):
+        """``tangent_apply`` for the device-scalar PCG: p . q stays on the device (scal)."""
+        m = self.model.dev
+        K.tangent_apply_dev(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
+                            m.csr_offset, m.csr_neighbour, m.csr_spring, self.spring_dir,
+                            self.spring_ha, self.spring_hb, self.partial, scal,
+                            *self.table_args(), damp)
+
     def omega2_bound(self) -> float:
         """Gershgorin bound of omega_max^2 [1/s^2] from the current stiffnesses."""
         m, d = self.model.dev, self.state.dev

@@ -1,0 +1,39 @@
+"""The device-scalar PCG (issue 11's GPU path): the host looks at its scalars only every
+k iterations, and gets the iterates of the host loop bit for bit."""
+from __future__ import annotations
+
+import numpy as np
+
+from tacrack.scenes import get_scene, with_changes
+from tacrack.simulation import Simulation
+
+
+def _run(every: int):
+    cfg = with_changes(get_scene("cube", "tiny"), hours=15.0,
+                       **{"solver.cg_check_every": every})
+    sim = Simulation(cfg)
+    res = sim.run()
+    return sim, res
+
+
+def test_device_scalars_give_the_host_loops_iterates_and_few_round_trips():
+    """Reference: the host PCG (a round trip per iteration, 2 per iteration counted). Any
+    check interval gives the same positions, breaks and iteration counts exactly (launches
+    past the stop do nothing); with k = 16 a solve of i iterations makes at most
+    1 (r.z at the start) + ceil(i / 16) round trips."""
+    host, rh = _run(0)
+    assert get_scene("cube", "tiny").solver.cg_check_every == 16  # the default
+    for every in (1, 16):
+        dev, rd = _run(every)
+        assert np.array_equal(dev.state.pull("x"), host.state.pull("x"))
+        assert np.array_equal(dev.state.spring_alive, host.state.spring_alive)
+        assert [f.cg_iterations for f in rd.frames] == [f.cg_iterations for f in rh.frames]
+        assert [f.relax_iterations for f in rd.frames] == [f.relax_iterations for f in rh.frames]
+    cg = sum(f.cg_iterations for f in rd.frames)
+    solves = sum(f.relax_iterations for f in rd.frames)
+    syncs = dev.stepper.newton.host_syncs
+    # every solve: 1 + ceil(i_s / 16) <= 2 + i_s / 16; summed over the solves
+    assert syncs <= 2 * solves + cg / 16
+    assert host.stepper.newton.host_syncs >= 2 * cg  # the host loop: two per iteration
+    print(f"\nCG {cg} in {solves} solves; round trips: host {host.stepper.newton.host_syncs}, "
+          f"device (k = 16) {syncs}")
