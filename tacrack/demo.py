@@ -28,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from tacrack.cli import OneLineParser
 from tacrack.config import ConfigError, SceneConfig, check_resources
 from tacrack.scenes import PRESETS, SCENES, get_scene, scene_from_dict, with_changes
 
@@ -40,10 +41,6 @@ MAX_IMAGE_SIDE = 16384
 """largest frame width or height [px]"""
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2
-        message = " ".join(str(message).split("\n"))
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -87,7 +84,7 @@ _any_float = _number(float, low=-math.inf, low_open=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = OneLineParser(
         prog="python -m tacrack.demo",
         description="Simulate drying clay cracking (Tanoue, Hirota, Kaneko) and render it. "
                     "Writes metrics.csv, snapshots/, lattice.npz and the animation into --out.",

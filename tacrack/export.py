@@ -51,8 +51,9 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from tacrack.cli import OneLineParser
 from tacrack.physics.topology import intact_from_springs, tet_pieces
-from tacrack.recorder import read_frame, stretch_over_threshold
+from tacrack.recorder import read_frame, run_file, stretch_over_threshold
 from tacrack.surface import (CRACK_WALL_SHADE, DRY_CLAY, KIND_CRACK, WET_CLAY, SurfaceMesh,
                              lattice_arrays_from_npz, surface_mesh)
 
@@ -100,12 +101,8 @@ class Snapshot:
 
 def load_lattice(folder) -> SimpleNamespace:
     """``tacrack.surface.lattice_arrays_from_npz`` of FOLDER/lattice.npz, with ExportError."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise ExportError(f"{folder} is not a folder")
-    path = folder / "lattice.npz"
-    if not path.is_file():
-        raise ExportError(f"{folder} is not a tacrack output folder (no lattice.npz)")
+    path = run_file(folder, "lattice.npz", ExportError,
+                    f"{folder} is not a tacrack output folder (no lattice.npz)")
     try:
         return lattice_arrays_from_npz(path)
     except Exception as exc:  # a damaged or foreign npz: any of zip, zlib, numpy errors
@@ -585,13 +582,10 @@ def export_run(folder, out_dir=None, fmt: str = "ply", frames=None, *, compress:
 
 
 # --- command line ----------------------------------------------------------------------
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def build_parser(prog: str = "tacrack export") -> argparse.ArgumentParser:
-    p = _Parser(prog=prog, description=(
+    p = OneLineParser(prog=prog, description=(
         "Export a run's frames: PLY/OBJ surfaces (per-vertex dryness colour, crack walls "
         "darker) for Blender's mesh-sequence importers, or VTU tets with a frames.pvd time "
         "index for ParaView. One file per snapshot, frame_NNNNN_<time>h.<fmt>."))

@@ -38,10 +38,7 @@ class BodyAt:
 
 def even_times(t0: float, t1: float, count: int) -> np.ndarray:
     """``count`` drying hours evenly spaced from t0 to t1 (both included)."""
-    count = max(int(count), 1)
-    if count == 1 or t1 <= t0:
-        return np.full(count, float(t0))
-    return t0 + (t1 - t0) * np.arange(count) / (count - 1)
+    return np.linspace(float(t0), max(float(t1), float(t0)), max(int(count), 1))
 
 
 class Timeline:

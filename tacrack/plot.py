@@ -26,6 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tacrack.cli import OneLineParser
+from tacrack.recorder import atomic_write, run_file
+
 PLOT_NAME = "plot.png"
 MIN_SIDE, MAX_SIDE = 64, 8192
 """accepted plot width / height [px]"""
@@ -87,11 +90,8 @@ def read_rows(out_dir) -> list[dict]:
     file order. Raises PlotInputError (one line) when the folder or the file is missing,
     unreadable or empty, a required column is missing, or a row has no time."""
     out = Path(out_dir)
-    if not out.is_dir():
-        raise PlotInputError(f"{out} is not a folder")
-    path = out / "metrics.csv"
-    if not path.is_file():
-        raise PlotInputError(f"{out} has no metrics.csv (not a tacrack output folder?)")
+    path = run_file(out, "metrics.csv", PlotInputError,
+                    f"{out} has no metrics.csv (not a tacrack output folder?)")
     try:
         with open(path, newline="", encoding="utf-8") as f:
             reader = csv.DictReader(f)
@@ -287,7 +287,6 @@ def figure_for(rows, scene, *, title: str = "", width: int = 1280, height: int =
 def plot_run(out_dir, path=None, *, width: int = 1280, height: int = 720) -> Path:
     """Write the run's metrics plot, ``width`` x ``height`` pixels, to ``path`` (default
     OUT/plot.png), atomically; returns its path. PlotInputError for an unusable folder."""
-    from tacrack.recorder import atomic_write
     out = Path(out_dir)
     _check_size(width, height)
     rows = read_rows(out)
@@ -461,10 +460,6 @@ def composite(rgb_frame: np.ndarray, inset_rgba: np.ndarray, corner: str = "top-
 
 
 # --- command line ------------------------------------------------------------------------
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2
-        message = " ".join(str(message).split("\n"))
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def _side(text):
@@ -478,7 +473,7 @@ def _side(text):
 
 
 def build_parser(prog: str = "python -m tacrack.plot") -> argparse.ArgumentParser:
-    p = _Parser(prog=prog, description=(
+    p = OneLineParser(prog=prog, description=(
         "Plot a run's metrics over drying time: broken springs, cracked surface, fragments, "
         "the deepest crack (when recorded) and the tip sag (plate, or a body on a table "
         "edge), with the paper's stage times as dashed lines. Writes OUT/plot.png."))

@@ -133,6 +133,18 @@ def atomic_write(path: Path, write) -> Path:
     return path
 
 
+def run_file(folder, name: str, error=ValueError, missing: str = "") -> Path:
+    """FOLDER/NAME of an output folder; ``error`` (one line) when the folder is not one or
+    the file is not in it (``missing``: that message)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise error(f"{folder} is not a folder")
+    path = folder / name
+    if not path.is_file():
+        raise error(missing or f"{folder} has no {name}")
+    return path
+
+
 def _save_npz(path: Path, arrays: dict) -> Path:
     return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
 

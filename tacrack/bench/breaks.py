@@ -24,6 +24,8 @@ import math
 import time
 from pathlib import Path
 
+from tacrack.bench import add_size_options, sizes_and_hours
+
 ROLES_AFTER_BREAK = ("break", "local", "check")
 
 
@@ -139,10 +141,7 @@ FIELDS = ["n", "hours", "local", "nodes", "springs", "wall_s", "rounds", "broken
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m tacrack.bench breaks", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="n = 8, 12 to 13 h")
-    ap.add_argument("--sizes", type=int, nargs="+", default=None)
-    ap.add_argument("--hours", type=float, nargs="+", default=None,
-                    help="hours per size (one value: all sizes)")
+    add_size_options(ap, "n = 8, 12 to 13 h")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tolerance", type=float, default=None,
                     help="solver.tolerance of the size runs (default: the scene's)")
@@ -153,10 +152,7 @@ def main(argv=None):
     ap.add_argument("--wall-hours", type=float, default=25.0)
     ap.add_argument("--out", type=Path, default=Path("docs/bench"))
     args = ap.parse_args(argv)
-    sizes = args.sizes or ([8, 12] if args.quick else [12, 16, 24, 32])
-    hours = args.hours or ([13.0] if args.quick else [14.0])
-    if len(hours) == 1:
-        hours = hours * len(sizes)
+    sizes, hours = sizes_and_hours(args, quick=([8, 12], [13.0]), full=([12, 16, 24, 32], [14.0]))
     run_one(6, 12.5, True)  # warm-up: compile or load every kernel
     if args.no_sizes:
         return wall_side_by_side(args.wall_hours) if args.wall else None

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tacrack.bench import add_size_options, sizes_and_hours
+
 
 def run_one(n: int, hours: float, *, overrides: dict | None = None) -> dict:
     from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
@@ -118,14 +120,9 @@ def _plot(rows, fits, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m tacrack.bench scaling", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="n = 6, 8, 10 to 12.5 h")
-    ap.add_argument("--sizes", type=int, nargs="+", default=None)
-    ap.add_argument("--hours", type=float, nargs="+", default=None,
-                    help="hours per size (one value: all sizes)")
+    add_size_options(ap, "n = 6, 8, 10 to 12.5 h")
     ap.add_argument("--out", type=Path, default=Path("docs/bench"))
     args = ap.parse_args(argv)
-    sizes = args.sizes or ([6, 8, 10] if args.quick else [8, 12, 16, 24, 32])
-    hours = args.hours or ([12.5] if args.quick else [13.0])
-    if len(hours) == 1:
-        hours = hours * len(sizes)
+    sizes, hours = sizes_and_hours(args, quick=([6, 8, 10], [12.5]),
+                                   full=([8, 12, 16, 24, 32], [13.0]))
     return run(sizes=sizes, hours=hours, out=args.out, quick=args.quick)

@@ -125,13 +125,8 @@ def _cg_step(alpha: ti.f64, u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd, part
         acc = 0.0
         acc2 = 0.0
         for i in range(blk * K.BLOCK, ti.min(n, blk * K.BLOCK + K.BLOCK)):
-            u[i] += alpha * p[i]
-            ri = r[i] - alpha * q[i]
-            r[i] = ri
-            zi = precond[i] @ ri
-            z[i] = zi
-            acc += ri.dot(zi)
-            acc2 += ri.dot(ri)
+            acc += K._cg_row(i, alpha, u, p, r, q, precond, z)
+            acc2 += r[i].dot(r[i])
         partial[blk, 0] = acc
         partial[blk, 1] = acc2
     return ti.Vector([K._block_sum(partial, nb, 0), K._block_sum(partial, nb, 1)])

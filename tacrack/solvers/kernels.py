@@ -392,6 +392,18 @@ def tangent_apply_dev(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_a
             scal[CG_STATE] = 2.0 if scal[CG_PQ] == 0.0 else 3.0
 
 
+@ti.func
+def _cg_row(i, alpha, u: ti.template(), p: ti.template(), r: ti.template(), q: ti.template(),
+            precond: ti.template(), z: ti.template()):
+    """Node i of a PCG update: u += alpha p; r -= alpha q; z = P r; returns r . z there."""
+    u[i] += alpha * p[i]
+    ri = r[i] - alpha * q[i]
+    r[i] = ri
+    zi = precond[i] @ ri
+    z[i] = zi
+    return ri.dot(zi)
+
+
 @ti.kernel
 def cg_update_dev(u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd, partial: nd, scal: nd):
     """``cg_update`` of a running device-scalar PCG, alpha = r.z / p.q taken on the device;
@@ -403,12 +415,7 @@ def cg_update_dev(u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd, partial: nd, s
             alpha = scal[CG_RZ] / scal[CG_PQ]
             acc = 0.0
             for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-                u[i] += alpha * p[i]
-                ri = r[i] - alpha * q[i]
-                r[i] = ri
-                zi = precond[i] @ ri
-                z[i] = zi
-                acc += ri.dot(zi)
+                acc += _cg_row(i, alpha, u, p, r, q, precond, z)
             partial[blk, 0] = acc
     if scal[CG_STATE] == 0.0:
         rz = _block_sum(partial, nb, 0)
@@ -450,12 +457,7 @@ def cg_update(alpha: ti.f64, rz_old: ti.f64, u: nd, p: nd, r: nd, q: nd, precond
     for blk in range(nb):
         acc = 0.0
         for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-            u[i] += alpha * p[i]
-            ri = r[i] - alpha * q[i]
-            r[i] = ri
-            zi = precond[i] @ ri
-            z[i] = zi
-            acc += ri.dot(zi)
+            acc += _cg_row(i, alpha, u, p, r, q, precond, z)
         partial[blk, 0] = acc
     rz = _block_sum(partial, nb, 0)
     partial[nb, 1] = rz / rz_old
