@@ -136,9 +136,9 @@ class SolverConfig:
     """PCG iterations per Newton step"""
     cg_check_every: int = 16
     """PCG iterations between the host's looks at its scalars (alpha, beta and the stopping
-    test stay on the device: a few round trips per solve, which a GPU needs; on the CPU 7 %
-    faster than a round trip per iteration, docs/benchmarks.md); 0 = the host loop, two
-    round trips per iteration. Every value gives the same iterates bit for bit"""
+    test stay on the device: a few round trips per solve, which a GPU needs; on the CPU as
+    fast as a round trip per iteration within noise, docs/benchmarks.md); 0 = the host loop,
+    two round trips per iteration. Every value gives the same iterates bit for bit"""
     max_breaks_per_step: int = 5000
     """breaks allowed in one drying step; hitting it is reported in the metrics and the log"""
     dt_factor: float = 0.5

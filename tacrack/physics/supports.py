@@ -110,10 +110,9 @@ def slip_anchors(x: np.ndarray, anchor: np.ndarray, anchor_k: np.ndarray,
     the capped anchor pulled already. Returns (new anchors, the nodes that slipped)."""
     d = x[:, :2] - anchor[:, :2]
     pull = anchor_k * np.linalg.norm(d, axis=1)
-    cap = capacity
-    slipped = (anchor_k > 0) & (pull > cap)
+    slipped = (anchor_k > 0) & (pull > capacity)
     out = anchor.copy()
     if slipped.any():
-        keep = cap[slipped] / pull[slipped]  # the share of the offset the bond still holds
+        keep = capacity[slipped] / pull[slipped]  # the share of the offset the bond still holds
         out[slipped, :2] = x[slipped, :2] - d[slipped] * keep[:, None]
     return out, slipped
