@@ -85,10 +85,17 @@ class DryingConfig:
     every cell size; 'energy': the critical strain C(A) - 1 scaled by sqrt(h_ref / h) (h_ref =
     0.4 cm, the paper's cell), so the energy per unit crack area is the paper's cell's at any
     resolution; 'gauge': C(A) compared with the stretch over a fixed physical gauge length
-    (``gauge_length``), as the paper measured C (docs/fracture.md)"""
+    (``gauge_length``), as the paper measured C; 'cohesive': C(A) against each spring's own
+    stretch as in 'fixed' (the same strength at any h), but past it a spring softens in
+    ``softening_teeth`` steps before it breaks, with the ductility that keeps the energy per
+    unit crack area of the paper's cell (a crack band; docs/fracture.md)"""
     gauge_length: float = 0.4
     """[cm] the gauge of threshold_scaling = 'gauge' (default: the paper's cell, where the
     gauge is the spring itself)"""
+    softening_teeth: int = 4
+    """teeth of the cohesive spring's saw-tooth (threshold_scaling = 'cohesive'): each time
+    a spring passes its tooth's strain it keeps a smaller stiffness; past the last it breaks
+    (1: brittle)"""
 
 
 @dataclass(frozen=True)
@@ -291,8 +298,9 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "threshold_spread": "float [0, 1)",
         "hold_sides": "bool",
         "model": "surface | diffusion",
-        "threshold_scaling": "fixed | energy | gauge",
+        "threshold_scaling": "fixed | energy | gauge | cohesive",
         "gauge_length": "float (0, 1e4]",
+        "softening_teeth": "int [1, 64]",
     },
     "moisture": {
         "diffusivity_wet": "float (0, 1]",

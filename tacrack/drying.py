@@ -68,3 +68,33 @@ class GaugeThresholds:
             st.spring_gauge_b[cut] = lat.spring_nodes[cut, 1]
             st.spring_gauge_rest[cut] = lat.spring_rest_length[cut]
             st.changed("spring_gauge_a", "spring_gauge_b", "spring_gauge_rest")
+
+
+class SofteningTeeth:
+    """The saw-tooth springs of threshold_scaling = 'cohesive': the tooth each spring is on
+    is state (``spring_tooth``, 0 = intact); the teeth themselves are the model's
+    (``Model.tooth_strain``, ``tooth_stiffness``)."""
+
+    def __init__(self, model, state):
+        state.add_field("spring_tooth", Field("spring", "i4", "host",
+                                              doc="tooth of the cohesive spring (0: intact)"))
+        state.changed("spring_tooth")
+        state.sync()
+        self.state = state
+        self.last = len(model.tooth_strain) - 1
+
+    def advance(self, springs: np.ndarray) -> np.ndarray:
+        """Springs past their tooth's strain: each moves to its next, softer tooth; those
+        already on the last tooth are returned instead (they break)."""
+        st = self.state
+        springs = np.asarray(springs, dtype=np.int64)
+        last = st.spring_tooth[springs] >= self.last
+        if (~last).any():
+            st.spring_tooth[springs[~last]] += 1
+            st.changed("spring_tooth")
+        return springs[last]
+
+    def softened(self) -> int:
+        """Springs softened and not broken."""
+        st = self.state
+        return int(((st.spring_tooth > 0) & st.spring_alive).sum())

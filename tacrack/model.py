@@ -67,6 +67,13 @@ class Model:
     node_depth: np.ndarray
     """rest distance [cm] of each node below the surface that dries at the start (the
     depth a crack reaching it has; ``topology.node_depth``)"""
+    tooth_strain: np.ndarray
+    """rho_i: the strain of each tooth of the cohesive spring's saw-tooth, over the peak
+    strain C(A) - 1 (``fracture.teeth_tables``; [1] for the brittle spring)"""
+    tooth_stiffness: np.ndarray
+    """s_i: each tooth's stiffness over the intact spring's ([1] for the brittle spring)"""
+    ductility: float
+    """g = eps_f / eps_c of the cohesive spring (1: brittle, the paper's)"""
     csr: tuple
     """node -> (neighbour, spring) gather adjacency (offsets, neighbour, spring)"""
     dev: SimpleNamespace
@@ -90,6 +97,20 @@ def threshold_gain(config: SceneConfig, h: float) -> float:
     if config.drying.threshold_scaling == "energy":
         return math.sqrt(config.clay.stiffness_reference_cell / h)
     return 1.0
+
+
+def softening(config: SceneConfig, h: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """(ductility g, tooth strains, tooth stiffnesses) of the springs: brittle (1, [1], [1])
+    unless ``drying.threshold_scaling = 'cohesive'``, whose springs soften in
+    ``drying.softening_teeth`` teeth with the ductility that keeps the energy per crack
+    area of the paper's cell (``fracture.crack_band_ductility``)."""
+    from tacrack.physics.fracture import crack_band_ductility, teeth_tables
+    if config.drying.threshold_scaling != "cohesive":
+        return 1.0, np.ones(1), np.ones(1)
+    n = config.drying.softening_teeth
+    g = crack_band_ductility(h, config.clay.stiffness_reference_cell, n)
+    rho, s = teeth_tables(g, n)
+    return g, rho, s
 
 
 def build_model(lattice: Lattice, config: SceneConfig) -> Model:
@@ -118,6 +139,7 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
     spread = threshold_spread(len(sn), config.drying.threshold_spread, config.seed)
     off, nbr, spr = lattice.node_springs_csr()
     dries = face_dries(lattice, x0, config, table_x_max)
+    ductility, tooth_strain, tooth_stiffness = softening(config, h)
     outer = lattice.boundary_faces()
     skin = np.zeros(len(x0), dtype=bool)
     skin[lattice.face_nodes[outer[dries[outer]]].ravel()] = True
@@ -134,7 +156,8 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
         csr_neighbour=up(nbr, ti.i32), csr_spring=up(spr, ti.i32),
         spring_nodes=up(sn.astype(np.int32), ti.i32),
         spring_rest0=up(lattice.spring_rest_length), spring_spread=up(spread),
-        spring_weight=up(weight), spring_breakable=up(breakable.astype(np.int32), ti.i32))
+        spring_weight=up(weight), spring_breakable=up(breakable.astype(np.int32), ti.i32),
+        tooth_strain=up(tooth_strain), tooth_stiffness=up(tooth_stiffness))
     return Model(
         lattice=lattice, config=config, h_scale=h / clay.stiffness_reference_cell,
         t_limit=clay.limit_time(), threshold_gain=threshold_gain(config, h),
@@ -145,4 +168,5 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
         x_rest=x0, node_on_table=on_table, node_anchor_k=anchor_k,
         node_anchor_cap=anchor_cap, held0=held,
         spring_breakable=breakable, spring_spread=spread, spring_weight=weight,
-        face_dries=dries, node_depth=node_depth(x0, h, skin), csr=(off, nbr, spr), dev=dev)
+        face_dries=dries, node_depth=node_depth(x0, h, skin), tooth_strain=tooth_strain,
+        tooth_stiffness=tooth_stiffness, ductility=ductility, csr=(off, nbr, spr), dev=dev)

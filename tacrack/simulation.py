@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tacrack.config import SceneConfig
-from tacrack.drying import GaugeThresholds, MoistureDrying
+from tacrack.drying import GaugeThresholds, MoistureDrying, SofteningTeeth
 from tacrack.model import build_model
 from tacrack.physics import fracture, supports
 from tacrack.physics.geometry import build_body
@@ -81,6 +81,8 @@ class Simulation:
                          if self.config.drying.model == "diffusion" else None)
         self._gauge = (GaugeThresholds(self.model, self.state)
                        if self.config.drying.threshold_scaling == "gauge" else None)
+        self._teeth = (SofteningTeeth(self.model, self.state)
+                       if len(self.model.tooth_strain) > 1 else None)
         self.stepper = make_stepper(self.mech, self.config.solver)
         self.recorder = Recorder(out_dir, self.model)
         self.result = RunResult()
@@ -90,6 +92,7 @@ class Simulation:
         self._breaks_since_frame = 0
         self._cap_hit = False
         self._breaks_this_step = 0
+        self._events_this_step = 0
         self.disturbed = np.zeros(self.lattice.node_count, dtype=bool)
         """nodes whose loads changed since the last relaxation took it (the ends of springs
         broken since; a stepper may relax near them first and clears it)"""
@@ -148,25 +151,44 @@ class Simulation:
         return n
 
     def break_round(self) -> int:
-        """Move the anchors of a base that slipped, then break what the fracture policy
-        picks, within the per-step cap; returns the springs broken."""
+        """Move the anchors of a base that slipped, then break (or, for cohesive springs,
+        soften) what the fracture policy picks, within the per-step cap; returns how many
+        springs it broke or softened."""
         s = self.config.solver
         self.slip_round()
         over = fracture.select(s.fracture, self.mech.ratio(), self.lattice, self.model.csr,
                                s.local_radius)
         if len(over) == 0:
             return 0
-        room = self.config.solver.max_breaks_per_step - self._breaks_this_step
+        # a cohesive spring passes up to one threshold per tooth before it breaks
+        cap = s.max_breaks_per_step * len(self.model.tooth_strain)
+        room = cap - self._events_this_step
         if room <= 0:
             if not self._cap_hit:
-                self.log(f"{self.t:.2f} h: break cap {self.config.solver.max_breaks_per_step} per "
+                self.log(f"{self.t:.2f} h: break cap {s.max_breaks_per_step} per "
                          f"step hit; {len(over)} springs still past threshold")
             self._cap_hit = True
             return 0
         over = over[:room]
-        self.break_springs(over)
-        self._breaks_this_step += len(over)
+        self.fail_springs(over)
+        self._events_this_step += len(over)
         return len(over)
+
+    def fail_springs(self, springs: np.ndarray, *, count: bool = True):
+        """Springs past their threshold: brittle ones break; cohesive ones move to their
+        next tooth and break past the last (``drying.SofteningTeeth``). ``count``: the
+        breaks count in the step's (a break round's do; a stalled relaxation's do not)."""
+        springs = np.asarray(springs, dtype=np.int64)
+        if self._teeth is not None:
+            soft = springs
+            springs = self._teeth.advance(springs)
+            if len(springs) < len(soft):
+                self.disturbed[self.lattice.spring_nodes[soft].ravel()] = True
+                self.state.sync()
+        if len(springs):
+            self.break_springs(springs)
+            if count:
+                self._breaks_this_step += len(springs)
 
     def break_springs(self, springs: np.ndarray):
         """Break springs for good; newly exposed springs start drying now; pieces left
@@ -331,6 +353,7 @@ class Simulation:
         self.state.t = t_next
         self.mech.dry(t_next)
         self._breaks_this_step = 0
+        self._events_this_step = 0
         self.stepper.step(self, self.config.solver.drying_step_h)
         self._breaks_since_frame += self._breaks_this_step
         return self._breaks_this_step

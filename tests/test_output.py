@@ -324,6 +324,9 @@ RESUME_CASES = [
     ("static cube, stopped at the first frame", TINY, 0.0),
     ("gauge thresholds", with_changes(TINY, hours=16.0, **{"drying.threshold_scaling": "gauge"}), 12.0),
     ("moisture diffusion", with_changes(TINY, hours=10.0, **{"drying.model": "diffusion"}), 4.0),
+    # h = 0.25 < the reference cell: the springs soften in teeth (state: spring_tooth)
+    ("cohesive springs", with_changes(TINY, size=(2.0, 2.0, 2.0), cell_size=0.25, hours=16.0,
+                                      **{"drying.threshold_scaling": "cohesive"}), 13.0),
     ("dynamic", with_changes(TINY, hours=2.0, **{"solver.method": "dynamic"}), 1.0),
 ]
 

@@ -133,3 +133,54 @@ def chains_through(offsets, members, springs) -> np.ndarray:
     """The springs whose gauge chain holds any of ``springs`` (each once, sorted)."""
     owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
     return np.unique(owner[np.isin(members, springs)])
+
+
+# --- the cohesive spring (drying.threshold_scaling = 'cohesive') --------------------------
+
+def teeth_tables(ductility: float, teeth: int) -> tuple[np.ndarray, np.ndarray]:
+    """The saw-tooth of a linearly softening spring (sequentially linear analysis: Rots et
+    al., 2008, and the lattice models built on it). Strains are in units of the spring's
+    peak strain eps_c = C(A) - 1; the force envelope falls linearly from the peak (1, 1)
+    to zero at ``ductility`` g = eps_f / eps_c. Tooth i (0 .. teeth - 1) reaches the
+    envelope at strain rho_i = 1 + (g - 1) i / teeth with the secant stiffness factor
+    s_i = (g - rho_i) / ((g - 1) rho_i) (s_0 = 1: the intact spring); a spring past tooth
+    i's strain moves to tooth i + 1, past the last one it breaks. Returns (rho, s); g = 1
+    (or one tooth) is the brittle spring of the paper: ([1], [1])."""
+    if ductility <= 1.0 + 1e-12 or teeth <= 1:
+        return np.ones(1), np.ones(1)
+    g = float(ductility)
+    rho = 1.0 + (g - 1.0) * np.arange(teeth) / teeth
+    s = (g - rho) / ((g - 1.0) * rho)
+    return rho, s
+
+
+def teeth_work(ductility: float, teeth: int) -> float:
+    """The work a saw-tooth spring dissipates from intact to broken, over the brittle
+    spring's 1/2 k eps_c^2: sum_i (s_i - s_{i+1}) rho_i^2 with s_teeth = 0 (each jump
+    frees the energy the lost stiffness held; the last frees all that is left). 1 for
+    the brittle spring; it tends to g (the triangle under the envelope) as teeth grow."""
+    rho, s = teeth_tables(ductility, teeth)
+    drop = s - np.append(s[1:], 0.0)
+    return float(np.sum(drop * rho * rho))
+
+
+def crack_band_ductility(h: float, h_ref: float, teeth: int) -> float:
+    """The ductility g whose saw-tooth dissipates h_ref / h times the brittle spring's
+    work, so a crack costs the same energy per area as at the reference cell h_ref (the
+    crack band argument, Bazant and Oh, 1983: a crack is one cell wide, so the energy a
+    cell dissipates per area, ~ h x work per volume, must not fall with h). 1 (brittle)
+    where h >= h_ref: a coarser lattice cannot be made more brittle than the paper's by
+    softening. Bisection: teeth_work rises monotonically with g."""
+    want = h_ref / h
+    if want <= 1.0 + 1e-12 or teeth <= 1:
+        return 1.0
+    lo, hi = 1.0, 2.0
+    while teeth_work(hi, teeth) < want:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if teeth_work(mid, teeth) < want:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)

@@ -86,14 +86,18 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
                     spring_rest: nd, spring_rest0: nd, spring_ratio_a: nd,
                     spring_threshold: nd, spring_dir: nd, spring_tension: nd,
                     spring_ha: nd, spring_hb: nd, spring_energy: nd, spring_ratio: nd,
-                    clamp: ti.i32, gauge_a: nd, gauge_b: nd, gauge_rest: nd, use_gauge: ti.i32):
+                    clamp: ti.i32, gauge_a: nd, gauge_b: nd, gauge_rest: nd, use_gauge: ti.i32,
+                    tooth: nd, tooth_strain: nd, tooth_stiffness: nd, use_teeth: ti.i32):
     """Per spring: direction, tension, energy, stretch/threshold ratio and the
     tangent K_s = ha I + hb d d^T with ha = k (1 - L/l), hb = k - ha: the exact
     Hessian, or with ``clamp`` = 1 ha = k max(0, 1 - L/l), which keeps the tangent
     positive semi-definite in compression. With ``use_gauge`` = 1 the stretch that is
     compared with the threshold is measured over the spring's gauge chain, between
     nodes gauge_a and gauge_b whose rest distance is gauge_rest (drying.threshold_scaling
-    = 'gauge'; tacrack.physics.fracture.gauge_chains)."""
+    = 'gauge'; tacrack.physics.fracture.gauge_chains). With ``use_teeth`` = 1 a spring on
+    tooth t of its saw-tooth (drying.threshold_scaling = 'cohesive') has the stiffness
+    k tooth_stiffness[t] and the critical strain (C - 1) tooth_strain[t]
+    (tacrack.physics.fracture.teeth_tables)."""
     for s in spring_alive:
         if spring_alive[s] != 0:
             i, j = spring_nodes[s, 0], spring_nodes[s, 1]
@@ -101,6 +105,11 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
             length = e.norm()
             d = e / ti.max(length, 1e-300)
             k = spring_k[s]
+            threshold = spring_threshold[s]
+            if use_teeth != 0:
+                t = tooth[s]
+                k *= tooth_stiffness[t]
+                threshold = 1.0 + (threshold - 1.0) * tooth_strain[t]
             stretch = length - spring_rest[s]
             spring_dir[s] = d
             spring_tension[s] = k * stretch
@@ -114,10 +123,10 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
             # cannot break (both ends held) report 0
             if use_gauge != 0:
                 glen = (x[gauge_b[s]] - x[gauge_a[s]]).norm()
-                spring_ratio[s] = (glen / (gauge_rest[s] * spring_ratio_a[s]) / spring_threshold[s]
+                spring_ratio[s] = (glen / (gauge_rest[s] * spring_ratio_a[s]) / threshold
                                    * spring_breakable[s])
             else:
-                spring_ratio[s] = (length / (spring_rest0[s] * spring_ratio_a[s]) / spring_threshold[s]
+                spring_ratio[s] = (length / (spring_rest0[s] * spring_ratio_a[s]) / threshold
                                    * spring_breakable[s])
         else:
             spring_dir[s] = ti.Vector([0.0, 0.0, 0.0])

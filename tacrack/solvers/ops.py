@@ -52,6 +52,7 @@ class Mechanics:
         self.anchor_k_eff.from_numpy(np.asarray(model.node_anchor_k, dtype=np.float64))
         self._no_moisture = None
         self._no_gauge = None
+        self._no_teeth = None
         self._hold = None
         """(device mask, free count) of a solve with more nodes held (``holding``), or None"""
         self._hold_dev = None
@@ -127,7 +128,8 @@ class Mechanics:
                           m.spring_breakable, d["spring_k"], d["spring_rest"], m.spring_rest0,
                           d["spring_ratio_a"], d["spring_threshold"], self.spring_dir,
                           self.spring_tension, self.spring_ha, self.spring_hb,
-                          self.spring_energy, self.spring_ratio, int(clamp), *self._gauge_args())
+                          self.spring_energy, self.spring_ratio, int(clamp), *self._gauge_args(),
+                          *self._teeth_args())
 
     def _gauge_args(self):
         """(gauge_a, gauge_b, gauge_rest, use them) for the geometry kernel."""
@@ -138,6 +140,16 @@ class Mechanics:
             self._no_gauge = (ti.ndarray(ti.i32, shape=1), ti.ndarray(ti.i32, shape=1),
                               ti.ndarray(ti.f64, shape=1))
         return (*self._no_gauge, 0)
+
+    def _teeth_args(self):
+        """(tooth of each spring, tooth strains, tooth stiffnesses, use them) for the geometry
+        kernel (drying.threshold_scaling = 'cohesive')."""
+        m, d = self.model.dev, self.state.dev
+        if "spring_tooth" in d:
+            return d["spring_tooth"], m.tooth_strain, m.tooth_stiffness, 1
+        if self._no_teeth is None:
+            self._no_teeth = ti.ndarray(ti.i32, shape=1)
+        return self._no_teeth, m.tooth_strain, m.tooth_stiffness, 0
 
     def forces(self, x=None) -> tuple[float, float]:
         """Net node forces into ``self.force`` (after ``geometry``); returns

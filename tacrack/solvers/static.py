@@ -171,7 +171,7 @@ class QuasiStatic:
                     raise
                 host.log(f"{host.t:.2f} h: relaxation stalled in a large motion; "
                          f"{len(over)} springs past threshold break during it")
-                host.break_springs(over)
+                host.fail_springs(over, count=False)
                 continue
             host.count(r.newton_iterations, r.cg_iterations)
             host.disturbed[:] = False  # all taken into account

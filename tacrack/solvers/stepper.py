@@ -24,10 +24,12 @@ class Host(Protocol):
     them first"""
 
     def break_round(self) -> int:
-        """Apply the fracture policy once; returns the springs broken (0: none, or the cap)."""
+        """Apply the fracture policy once; returns the springs broken or softened (0: none,
+        or the cap)."""
 
-    def break_springs(self, springs: np.ndarray) -> None:
-        """Break these springs now (a relaxation that stalled mid-swing)."""
+    def fail_springs(self, springs: np.ndarray, *, count: bool = True) -> None:
+        """These springs are past their threshold now (a relaxation that stalled
+        mid-swing): break them (cohesive ones: soften, or break past their last tooth)."""
 
     def freeze_hinged(self) -> int:
         """Freeze pieces hanging by a hinge; returns nodes frozen."""
