@@ -6,7 +6,7 @@ appends it to OUT/results.jsonl).
     python demos/crack_study.py cube MODEL SCALING N [HOURS] [POLICY] [RADIUS]
     python demos/crack_study.py stats FOLDER [FOLDER ...]        # face statistics of saved runs
 
-MODEL: surface | diffusion; SCALING: fixed | energy | gauge. Runs go to OUT = out/study
+MODEL: surface | diffusion; SCALING: fixed | energy | gauge | cohesive. Runs go to OUT = out/study
 (set TACRACK_STUDY_OUT to change it).
 """
 from __future__ import annotations

@@ -10,6 +10,7 @@ import csv
 import math
 
 import numpy as np
+import pytest
 
 from tacrack.bench import accuracy, scaling, spring, stability
 
@@ -63,3 +64,29 @@ def test_true_limit_is_at_or_past_the_gershgorin_step():
 def test_scaling_fit_recovers_a_power_law():
     p, c = scaling.fit([8, 16, 32], [3 * 8 ** 2.5, 3 * 16 ** 2.5, 3 * 32 ** 2.5])
     assert abs(p - 2.5) < 1e-12 and abs(c - 3) < 1e-9
+
+
+def test_chart_statistics_follow_the_break_events_and_errors_are_relative():
+    """The chart's crack statistics at an hour are those of the springs broken by then
+    (face_stats of that set), and its errors are |a - b| / b."""
+    from tacrack.analysis import face_stats
+    from tacrack.bench import chart
+    from tacrack.physics.lattice import build_box
+    from tacrack.simulation import BreakEvent
+    lat = build_box((2.0, 2.0, 2.0), 0.5, density=1.0)
+    xr, sn = lat.node_position, lat.spring_nodes
+    top = np.nonzero((np.abs(xr[sn[:, 0], 2] - 2.0) < 1e-9) & (np.abs(xr[sn[:, 1], 2] - 2.0) < 1e-9))[0]
+    breaks = [BreakEvent(12.0, top[:3]), BreakEvent(20.0, top[3:6])]
+    st = chart.statistics(lat, breaks, (13.0, 25.0))
+    assert st["broken_13"] == 3 and st["broken_25"] == 6
+    for t, n in ((13, 3), (25, 6)):
+        broken = np.zeros(len(sn), dtype=bool)
+        broken[top[:n]] = True
+        ref = face_stats(xr, sn, broken, 0.5, 2, 2.0)
+        assert st[f"top_frac_{t}"] == ref.cracked_fraction and ref.cracked_fraction > 0
+        assert st[f"top_spacing_{t}"] == ref.spacing_cm
+    e = chart.relative_errors({"broken_17": 11, "top_frac_17": 0.2}, {"broken_17": 10, "top_frac_17": 0.25},
+                              stages=(17.0,))
+    assert e == {"broken_17": pytest.approx(0.1), "top_frac_17": pytest.approx(0.2)}
+    assert chart.relative_errors({"top_spacing_17": math.inf}, {"top_spacing_17": math.inf},
+                                 stages=(17.0,)) == {"top_spacing_17": 0.0}

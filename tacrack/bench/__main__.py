@@ -8,6 +8,8 @@ Subcommands (``spring`` when none is given); each has ``--quick`` and ``--out``
   stability  explicit step stability map, Gershgorin vs true limit, adaptive and implicit runs
   scaling    cost of cube runs against resolution n
   breaks     relaxation work per break round, global against local (solver.local_relax)
+  chart      speed against accuracy at the default resolution: crack statistics against a
+             converged reference (tacrack.bench.chart)
   render     renderer frames/s (tacrack.bench.render)
   gpu        cubes 64^3 and 128^3, 25 h, on --arch cuda (prepared; tacrack.bench.gpu)
   all        everything above except render
@@ -16,7 +18,7 @@ from __future__ import annotations
 
 import sys
 
-COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "render", "gpu", "all")
+COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "chart", "render", "gpu", "all")
 
 
 def _init_taichi():
@@ -69,6 +71,8 @@ def _dispatch(cmd, argv):
         from tacrack.bench import scaling as mod
     elif cmd == "breaks":
         from tacrack.bench import breaks as mod
+    elif cmd == "chart":
+        from tacrack.bench import chart as mod
     mod.main(argv)
 
 
