@@ -72,6 +72,10 @@ class DryingConfig:
     threshold_spread: float = 0.1
     """xi uniform in [-spread, spread]: threshold 1 + (C(A) - 1)(1 + xi) (our choice; the paper's
     spread is 'given empirically')"""
+    spread_length: float = 0.0
+    """[cm] correlation length of the spread: 0 (the paper's reading), each spring draws its
+    own xi; > 0, springs within one cube of this side share a draw
+    (``material.correlated_spread``), so the weak places have a size of their own"""
     hold_sides: bool = False
     """the body is a piece of an infinite layer (the test of MODEL.md section 9): its side faces
     are held against sideways motion and, being cuts through the layer, do not dry"""
@@ -92,6 +96,9 @@ class DryingConfig:
     gauge_length: float = 0.4
     """[cm] the gauge of threshold_scaling = 'gauge' (default: the paper's cell, where the
     gauge is the spring itself)"""
+    gauge_cut: str = "spring"
+    """what a gauge chain that a break cuts measures from then on: 'spring', the spring's own
+    stretch; 'intact', the stretch over the unbroken part of the chain around the spring"""
     softening_teeth: int = 4
     """teeth of the cohesive spring's saw-tooth (threshold_scaling = 'cohesive'): each time
     a spring passes its tooth's strain it keeps a smaller stiffness; past the last it breaks
@@ -296,11 +303,13 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "stiffness_law": "incremental | total",
         "crack_clock": "own | outer",
         "threshold_spread": "float [0, 1)",
+        "spread_length": "float [0, 1e4]",
         "hold_sides": "bool",
         "model": "surface | diffusion",
         "threshold_scaling": "fixed | energy | gauge | cohesive",
         "gauge_length": "float (0, 1e4]",
         "softening_teeth": "int [1, 64]",
+        "gauge_cut": "spring | intact",
     },
     "moisture": {
         "diffusivity_wet": "float (0, 1]",

@@ -16,7 +16,7 @@ import numpy as np
 
 from tacrack.config import SceneConfig
 from tacrack.physics.lattice import Lattice
-from tacrack.physics.material import threshold_spread
+from tacrack.physics.material import correlated_spread, threshold_spread
 from tacrack.physics.supports import base_area, face_dries, initial_held, on_table_nodes
 from tacrack.physics.topology import node_depth
 
@@ -136,7 +136,12 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
     sn = lattice.spring_nodes
     breakable = ~((held[sn[:, 0]] == 7) & (held[sn[:, 1]] == 7))
     weight = lattice.spring_share() if config.spring_weighting == "shared" else np.ones(len(sn))
-    spread = threshold_spread(len(sn), config.drying.threshold_spread, config.seed)
+    if config.drying.spread_length > 0:
+        mid = 0.5 * (lattice.node_position[sn[:, 0]] + lattice.node_position[sn[:, 1]])
+        spread = correlated_spread(mid, config.drying.threshold_spread, config.seed,
+                                   config.drying.spread_length)
+    else:
+        spread = threshold_spread(len(sn), config.drying.threshold_spread, config.seed)
     off, nbr, spr = lattice.node_springs_csr()
     dries = face_dries(lattice, x0, config, table_x_max)
     ductility, tooth_strain, tooth_stiffness = softening(config, h)

@@ -133,3 +133,21 @@ def threshold_spread(spring_count: int, spread: float, seed: int) -> np.ndarray:
         raise ValueError(f"threshold spread must be in [0, 1), got {spread}")
     rng = np.random.default_rng(seed)
     return spread * (2.0 * rng.random(spring_count) - 1.0)
+
+
+def correlated_spread(midpoints: np.ndarray, spread: float, seed: int, length: float) -> np.ndarray:
+    """The perturbation xi as a field with a physical correlation length: space is cut
+    into cubes of side ``length`` [cm] (a grid fixed in space, shifted by a seeded offset)
+    and every spring whose midpoint lies in one cube takes that cube's draw, uniform in
+    [-spread, spread]. Each spring's xi has the same distribution as ``threshold_spread``'s;
+    what changes is that the weak places are regions of a fixed size, not single springs,
+    so their number per volume does not grow as the lattice is refined."""
+    if spread < 0 or spread >= 1:
+        raise ValueError(f"threshold spread must be in [0, 1), got {spread}")
+    rng = np.random.default_rng(seed)
+    shift = rng.random(3) * length
+    cell = np.floor((np.asarray(midpoints) + shift) / length).astype(np.int64)
+    cell -= cell.min(axis=0)
+    dims = cell.max(axis=0) + 1
+    draws = spread * (2.0 * rng.random(int(np.prod(dims))) - 1.0)
+    return draws[np.ravel_multi_index(cell.T, dims)]
