@@ -154,6 +154,11 @@ class SolverConfig:
     the region grown until its edge is still), one global relaxation checking at the step's end.
     Off by default: on cubes up to 32 a side it saves no work (a round's regions pass half the
     lattice) and keeps the crack statistics (docs/benchmarks.md, 'Break rounds')"""
+    preconditioner: str = "jacobi"
+    """static and implicit: the Newton-PCG's preconditioner. 'jacobi': the inverse 3x3 diagonal
+    blocks (CG iterations grow with the resolution); 'multigrid': one V-cycle of an aggregation
+    multigrid (2x2x2 aggregates, rigid-motion coarse space, Chebyshev smoothing), rebuilt at each
+    relaxation's start (tacrack.solvers.multigrid, docs/benchmarks.md, 'Multigrid')"""
 
 
 @dataclass(frozen=True)
@@ -317,6 +322,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "drying_speedup": "float [1, 1e12]",
         "adaptive_step": "bool",
         "local_relax": "bool",
+        "preconditioner": "jacobi | multigrid",
     },
     "geometry": {
         "kind": "box | voxels | cylinder | bowl | brick_with_hole | l_shape | mesh",

@@ -55,11 +55,14 @@ class NewtonSettings:
     cg_check_every: int = 16
     """PCG iterations between looks at its scalars (the device-scalar PCG); 0 = the host
     loop, two round trips per iteration: the same iterates bit for bit"""
+    preconditioner: str = "jacobi"
+    """'jacobi': the inverse 3x3 diagonal blocks; 'multigrid': one aggregation V-cycle
+    (``tacrack.solvers.multigrid``), rebuilt at the start of every solve"""
 
     @staticmethod
     def from_config(solver) -> "NewtonSettings":
         return NewtonSettings(solver.tolerance, solver.max_newton, solver.cg_tolerance, solver.max_cg,
-                              solver.cg_check_every)
+                              solver.cg_check_every, solver.preconditioner)
 
 
 @dataclass
@@ -110,7 +113,14 @@ class NewtonPCG:
         self.check_every = int(settings.cg_check_every)
         """0: the host PCG (a round trip per iteration); k: the device-scalar PCG, looked at
         every k iterations"""
-        self.cg_scalars = ti.ndarray(ti.f64, shape=8) if self.check_every else None
+        self.multigrid = None
+        if settings.preconditioner == "multigrid":
+            from tacrack.solvers.multigrid import Multigrid
+            self.multigrid = Multigrid(mech)
+        elif settings.preconditioner != "jacobi":
+            raise ValueError(f"unknown preconditioner {settings.preconditioner!r}")
+        self.cg_scalars = (ti.ndarray(ti.f64, shape=8) if self.check_every or self.multigrid
+                           else None)
         self.host_syncs = 0
         """host round trips the PCG made (counted for the GPU path's benchmark)"""
 
@@ -129,6 +139,7 @@ class NewtonPCG:
         out.history.append(rel)
         damp, damp_unit = 0.0, mech.model.damp_unit
         stalled_at_rounding = False
+        built = False  # the multigrid hierarchy, rebuilt once per solve (its first tangent)
         while out.newton_iterations < st.max_newton and rel > tol and math.isfinite(rel):
             eta = max(min(st.cg_tolerance, rel), 0.5 * tol / rel)
             clamp = out.newton_iterations == 0
@@ -136,6 +147,11 @@ class NewtonPCG:
                 mech.geometry(clamp=True)
             while True:
                 mech.block_jacobi(self.precond, problem.shift + damp)
+                if self.multigrid is not None:
+                    if not built:
+                        self.multigrid.setup(problem.shift + damp)
+                        built = True
+                    self.multigrid.damp = problem.shift + damp  # the fine level: current
                 u, iters, indefinite = self.pcg(mech.force, eta, problem.shift + damp)
                 out.cg_iterations += iters
                 if not indefinite or clamp:
@@ -194,6 +210,8 @@ class NewtonPCG:
         preconditioner already built); returns (u, iterations, met negative curvature)."""
         mech = self.mech
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
+        if self.multigrid is not None:
+            return self._pcg_multigrid(rhs, eta, damp)
         r.copy_from(rhs)
         rz = K.cg_start(r, self.precond, z, p, u, mech.partial)
         self.host_syncs += 1
@@ -232,6 +250,40 @@ class NewtonPCG:
             K.cg_update_dev(u, p, r, q, self.precond, z, mech.partial, scal)
             launched += 1
             if launched % self.check_every == 0 or launched == self.settings.max_cg:
+                s = scal.to_numpy()
+                self.host_syncs += 1
+                if s[K.CG_STATE] != 0.0:
+                    break
+        return u, int(s[K.CG_ITERS]), bool(s[K.CG_STATE] == 3.0)
+
+    def _pcg_multigrid(self, rhs, eta: float, damp: float):
+        """The PCG with one multigrid V-cycle as z = B r (``tacrack.solvers.multigrid``): the
+        device-scalar loop, looked at every ``check_every`` iterations (0: after every one,
+        the same iterates). Returns (u, iterations, met negative curvature)."""
+        from tacrack.solvers import multigrid as MG
+        mech, scal, mg = self.mech, self.cg_scalars, self.multigrid
+        r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
+        r.copy_from(rhs)
+        u.fill(0.0)
+        init = np.zeros(8)
+        scal.from_numpy(init)  # running: the cycle's kernels act
+        mg.apply(r, z, self.precond, scal)
+        rz = mech.dot(r, z)
+        self.host_syncs += 1
+        if rz <= 0.0:
+            return u, 0, False
+        p.copy_from(z)
+        init[K.CG_RZ], init[K.CG_TARGET] = rz, (eta * eta) * rz
+        scal.from_numpy(init)
+        every = self.check_every or 1
+        launched, s = 0, init
+        while launched < self.settings.max_cg:
+            mech.tangent_apply_dev(p, q, damp, scal)
+            MG.cg_step_dev(u, p, r, q, scal)
+            mg.apply(r, z, self.precond, scal)
+            MG.cg_direction_dev(r, z, p, mech.partial, scal)
+            launched += 1
+            if launched % every == 0 or launched == self.settings.max_cg:
                 s = scal.to_numpy()
                 self.host_syncs += 1
                 if s[K.CG_STATE] != 0.0:
