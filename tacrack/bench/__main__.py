@@ -10,13 +10,15 @@ Subcommands (``spring`` when none is given); each has ``--quick`` and ``--out``
   breaks     relaxation work per break round, global against local (solver.local_relax)
   render     renderer frames/s (tacrack.bench.render)
   gpu        cubes 64^3 and 128^3, 25 h, on --arch cuda (prepared; tacrack.bench.gpu)
+  multigrid  block-Jacobi against multigrid PCG against n (single-threaded; tacrack.bench.multigrid)
   all        everything above except render
 """
 from __future__ import annotations
 
 import sys
 
-COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "render", "gpu", "all")
+COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "render", "gpu", "multigrid",
+            "all")
 
 
 def _init_taichi():
@@ -45,6 +47,9 @@ def main(argv=None):
     if cmd == "gpu":
         from tacrack.bench import gpu  # it initialises Taichi on its --arch itself
         return gpu.main(argv)
+    if cmd == "multigrid":
+        from tacrack.bench import multigrid  # it initialises Taichi on its --threads itself
+        return multigrid.main(argv)
     if any(a in ("-h", "--help") for a in argv):
         _dispatch(cmd, argv)  # argparse prints help and exits
         return 0

@@ -47,7 +47,7 @@ from tacrack.solvers import kernels as K
 nd = ti.types.ndarray()
 _STATE = K.CG_STATE
 
-COARSEST = 128
+COARSEST = 32
 """a level with at most this many nodes is solved densely"""
 DEGREE = 2
 """Chebyshev smoothing steps before and after each coarse correction"""

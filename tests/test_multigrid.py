@@ -1,0 +1,241 @@
+"""The multigrid preconditioner (solver.preconditioner = 'multigrid', issue 11 item 2):
+symmetric positive definite, the same solutions and equilibria as block-Jacobi, fewer
+iterations, rebuilt after breaks and freezes, the same iterates on both PCG paths."""
+import numpy as np
+import pytest
+import taichi as ti
+
+from tacrack.config import DryingConfig, SceneConfig, SupportConfig
+from tacrack.physics.lattice import build_box
+from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+from tacrack.simulation import Simulation
+from tacrack.solvers import multigrid as MG
+from tacrack.solvers.newton import NewtonPCG, NewtonSettings
+from tests._helpers import dry_all_uniformly, make_mech
+
+EPS = np.finfo(np.float64).eps
+TOL = 1e-6
+
+
+def _resting_cube(cells: int):
+    """A cube of ``cells`` a side resting on the table (contact and friction anchors on its
+    base nodes), under gravity, dried uniformly for 5 h (springs in tension and compression),
+    with partial masks (x held on one node, y on another, z on a third) and two frozen nodes:
+    every kind of term the tangent has."""
+    h = 0.5
+    cfg = SceneConfig(name="mg", size=(cells * h,) * 3, cell_size=h, gravity=True,
+                      support=SupportConfig(kind="resting"),
+                      drying=DryingConfig(threshold_spread=0.0)).validate()
+    lat = build_box(cfg.size, h, density=cfg.clay.density)
+    mech = make_mech(lat, cfg)
+    top = np.nonzero(lat.node_grid[:, 2] == lat.node_grid[:, 2].max())[0]
+    held = np.zeros(lat.node_count, np.int32)
+    held[top[:3]] = (1, 2, 4)
+    mech.state.set("node_held", held)
+    frozen = np.zeros(lat.node_count, bool)
+    frozen[top[-2:]] = True
+    mech.state.set("node_frozen", frozen)
+    mech.state.sync()
+    dry_all_uniformly(mech, 5.0)
+    return mech, lat
+
+
+def _newton(mech, preconditioner, every=16):
+    return NewtonPCG(mech, NewtonSettings(tolerance=TOL, max_newton=60, cg_tolerance=0.1,
+                                          cg_check_every=every, preconditioner=preconditioner))
+
+
+def _free_dofs(mech):
+    fixed = mech.node_fixed.to_numpy()
+    return np.stack([((fixed >> c) & 1) == 0 for c in range(3)], axis=1).ravel()
+
+
+def _apply(newton, vec):
+    """B vec with the multigrid's current setup (vec (N, 3), masked)."""
+    mech = newton.mech
+    newton.cg_r.from_numpy(vec)
+    newton.cg_scalars.from_numpy(np.zeros(8))
+    newton.multigrid.apply(newton.cg_r, newton.cg_z, newton.precond, newton.cg_scalars)
+    return newton.cg_z.to_numpy()
+
+
+def _setup(newton, damp=0.0):
+    mech = newton.mech
+    mech.geometry()
+    mech.forces()
+    mech.block_jacobi(newton.precond, damp)
+    newton.multigrid.setup(damp)
+    newton.multigrid.damp = damp
+
+
+def _dense_tangent(mech, damp=0.0):
+    """The exact tangent (K + damp M) on the free dofs, column by column from the kernel."""
+    n = mech.node_count
+    free = _free_dofs(mech)
+    cols = []
+    p, q = ti.Vector.ndarray(3, ti.f64, shape=n), ti.Vector.ndarray(3, ti.f64, shape=n)
+    for k in np.nonzero(free)[0]:
+        e = np.zeros(3 * n)
+        e[k] = 1.0
+        p.from_numpy(e.reshape(n, 3))
+        mech.tangent_apply(p, q, damp)
+        cols.append(q.to_numpy().ravel()[free])
+    return np.array(cols).T
+
+
+def test_the_v_cycle_is_symmetric_positive_definite():
+    """On a 4^3 cube (fine level + dense coarsest) B is built column by column: symmetric to
+    rounding and positive definite on the free dofs. Rounding: every entry of B is a sum of
+    products along the cycle whose terms are at most max|B| in size, through some 10^2 operations,
+    each good to eps; so |B - B^T| <= 10^3 eps max|B| (a factor 10 to spare). On an 8^3 cube
+    (a block-CSR level between) (Ba).b = a.(Bb) for random a, b to the same bound relative to
+    |Ba| |b|; the same check fails for a cycle made unsymmetric (post-smoothing dropped)."""
+    mech, lat = _resting_cube(4)
+    newton = _newton(mech, "multigrid")
+    _setup(newton)
+    assert len(newton.multigrid.levels) == 1 and newton.multigrid.levels[0].dense
+    free = _free_dofs(mech)
+    n = mech.node_count
+    cols = []
+    for k in np.nonzero(free)[0]:
+        e = np.zeros(3 * n)
+        e[k] = 1.0
+        cols.append(_apply(newton, e.reshape(n, 3)).ravel())
+    b = np.array(cols).T  # (3n, free)
+    assert np.abs(b[~free]).max() == 0.0  # held components stay held
+    b = b[free]
+    assert np.abs(b - b.T).max() <= 1e3 * EPS * np.abs(b).max()
+    w = np.linalg.eigvalsh(0.5 * (b + b.T))
+    assert w.min() > 0.0 and w.min() > 1e3 * EPS * w.max()  # definite beyond rounding
+
+    mech, lat = _resting_cube(8)
+    newton = _newton(mech, "multigrid")
+    _setup(newton)
+    assert len(newton.multigrid.levels) >= 2 and not newton.multigrid.levels[0].dense
+    rng = np.random.default_rng(0)
+    mask = _free_dofs(mech).reshape(-1, 3)
+
+    def asym(apply):
+        worst = 0.0
+        for _ in range(3):
+            a, c = rng.standard_normal((2, mech.node_count, 3)) * mask
+            ba, bc = apply(a), apply(c)
+            assert (ba * a).sum() > 0.0
+            worst = max(worst, abs((ba * c).sum() - (a * bc).sum())
+                        / (np.linalg.norm(ba) * np.linalg.norm(c)))
+        return worst
+
+    assert asym(lambda v: _apply(newton, v)) <= 1e3 * EPS
+    smooth = newton.multigrid._smooth
+    calls = []
+
+    def pre_only(*args, accumulate, **kw):  # the post-smoothing skipped: not symmetric
+        calls.append(accumulate)
+        if not (accumulate and len(calls) % 2 == 0 and args[1] is newton.multigrid.fine["r"]):
+            smooth(*args, accumulate=accumulate, **kw)
+
+    newton.multigrid._smooth = pre_only
+    assert asym(lambda v: _apply(newton, v)) > 1e-3
+    newton.multigrid._smooth = smooth
+
+
+def _equilibrium_bound(mech, kmat, tol_scale):
+    """Largest position error of a relaxation that met RMS(f) <= TOL x RMS(scale): the
+    residual's 2-norm is at most sqrt(N_free) TOL RMS(scale), and |dx| <= |f| / lambda_min of
+    the tangent (near the equilibrium, to first order); two such solutions differ by twice it."""
+    lam = np.linalg.eigvalsh(kmat).min()
+    assert lam > 0.0
+    return 2.0 * np.sqrt(mech.free_count) * TOL * tol_scale / lam
+
+
+def test_pcg_and_relaxation_match_block_jacobi_after_breaks_and_freezes():
+    """On the 4^3 resting cube with 12 springs broken and two more nodes frozen after a first
+    relaxation (the hierarchy is rebuilt: a second setup), a relaxation with multigrid ends
+    within the bound of ``_equilibrium_bound`` of the block-Jacobi one; and one PCG solve
+    from the same state gives the block-Jacobi solution to within kappa(A) times the two
+    solutions' relative residuals (|du| / |u| <= kappa (|r1| + |r2|) / |f|, A du = r1 - r2)."""
+    results = {}
+    for pc in ("jacobi", "multigrid"):
+        mech, lat = _resting_cube(4)
+        newton = _newton(mech, pc)
+        newton.solve()
+        alive = mech.state.spring_alive.copy()
+        alive[np.arange(5, len(alive), len(alive) // 12)[:12]] = False
+        mech.state.set("spring_alive", alive)
+        frozen = mech.state.node_frozen.copy()
+        frozen[[10, 20]] = True
+        mech.state.set("node_frozen", frozen)
+        mech.state.sync()
+        r = newton.solve()
+        assert r.residual <= TOL
+        if pc == "multigrid":
+            assert newton.multigrid.setups == 2
+        results[pc] = (mech, newton, mech.state.pull("x"))
+    mech, _, xj = results["jacobi"]
+    _, _, xm = results["multigrid"]
+    mech.geometry()
+    _, scale = mech.forces()
+    kmat = _dense_tangent(mech)
+    assert np.abs(xm - xj).max() <= _equilibrium_bound(mech, kmat, scale)
+    assert np.abs(xm - xj).max() > 0.0  # two different paths, not one solver twice
+
+    # one linear solve from a disturbed state, both preconditioners, the same rhs
+    sols = {}
+    for pc, (m2, newton, _) in results.items():
+        m2.state.set("x", xj + 1e-3 * np.sin(np.arange(xj.size)).reshape(xj.shape))
+        m2.geometry(clamp=True)
+        m2.forces()
+        m2.block_jacobi(newton.precond, 0.0)
+        if pc == "multigrid":
+            newton.multigrid.setup(0.0)
+            newton.multigrid.damp = 0.0
+        u, iters, _ = newton.pcg(m2.force, 1e-10, 0.0)
+        f = m2.force.to_numpy()
+        q = ti.Vector.ndarray(3, ti.f64, shape=m2.node_count)
+        m2.tangent_apply(u, q, 0.0)
+        sols[pc] = (u.to_numpy(), np.linalg.norm(f - q.to_numpy()), np.linalg.norm(f), iters)
+    kmat = _dense_tangent(results["jacobi"][0])
+    w = np.linalg.eigvalsh(kmat)
+    kappa = w.max() / w.min()
+    (uj, rj, fn, ij), (um, rm, _, im) = sols["jacobi"], sols["multigrid"]
+    assert np.linalg.norm(um - uj) <= kappa * (rj + rm) / fn * np.linalg.norm(uj)
+    assert im < ij
+
+
+def test_fewer_iterations_than_block_jacobi_on_a_16_cube():
+    """The settle of the 16^3 cube (glued base): multigrid needs under a third of
+    block-Jacobi's CG iterations per Newton iteration (measured 4.4 against 35 over 2 h,
+    docs/benchmarks.md 'Multigrid')."""
+    per = {}
+    for pc in ("jacobi", "multigrid"):
+        cfg = with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / 16, hours=0.25,
+                           frame_every_h=0.25, **{"solver.preconditioner": pc})
+        res = Simulation(cfg).run()
+        newton = sum(f.relax_iterations for f in res.frames)
+        per[pc] = sum(f.cg_iterations for f in res.frames) / newton
+    assert per["multigrid"] < per["jacobi"] / 3.0
+
+
+def test_both_pcg_paths_give_the_same_iterates_through_breaks():
+    """The tiny cube to 13 h (past the onset: break rounds, a rebuild per relaxation) with
+    multigrid: the host loop (cg_check_every = 0) and the device-scalar loop (16) give the
+    same positions, breaks and iteration counts bit for bit, the device one with at most
+    1 + 1 + ceil(i / 16) round trips per solve; and the run breaks springs like block-Jacobi's
+    (the count within a quarter: different iterates pick different first breaks)."""
+    runs = {}
+    for pc, every in (("multigrid", 0), ("multigrid", 16), ("jacobi", 16)):
+        cfg = with_changes(get_scene("cube", "tiny"), hours=13.0,
+                           **{"solver.cg_check_every": every, "solver.preconditioner": pc})
+        sim = Simulation(cfg)
+        runs[pc, every] = (sim, sim.run())
+    (h, rh), (d, rd) = runs["multigrid", 0], runs["multigrid", 16]
+    assert np.array_equal(h.state.pull("x"), d.state.pull("x"))
+    assert np.array_equal(h.state.spring_alive, d.state.spring_alive)
+    assert [f.cg_iterations for f in rh.frames] == [f.cg_iterations for f in rd.frames]
+    broken = len(rd.broken_set())
+    assert broken > 0
+    bj = len(runs["jacobi", 16][1].broken_set())
+    assert abs(broken - bj) <= 0.25 * bj
+    cg = sum(f.cg_iterations for f in rd.frames)
+    newton = sum(f.relax_iterations for f in rd.frames)
+    assert d.stepper.newton.host_syncs <= 3 * newton + cg / 16
