@@ -12,13 +12,15 @@ Subcommands (``spring`` when none is given); each has ``--quick`` and ``--out``
              converged reference (tacrack.bench.chart)
   render     renderer frames/s (tacrack.bench.render)
   gpu        cubes 64^3 and 128^3, 25 h, on --arch cuda (prepared; tacrack.bench.gpu)
+  multigrid  block-Jacobi against multigrid PCG against n (single-threaded; tacrack.bench.multigrid)
   all        everything above except render
 """
 from __future__ import annotations
 
 import sys
 
-COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "chart", "render", "gpu", "all")
+COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "chart", "render", "gpu",
+            "multigrid", "all")
 
 
 def _init_taichi():
@@ -47,6 +49,9 @@ def main(argv=None):
     if cmd == "gpu":
         from tacrack.bench import gpu  # it initialises Taichi on its --arch itself
         return gpu.main(argv)
+    if cmd == "multigrid":
+        from tacrack.bench import multigrid  # it initialises Taichi on its --threads itself
+        return multigrid.main(argv)
     if any(a in ("-h", "--help") for a in argv):
         _dispatch(cmd, argv)  # argparse prints help and exits
         return 0
