@@ -46,6 +46,7 @@ SETTINGS = [
     ("local r2 0.1 h", {"solver.drying_step_h": 0.1}),
     ("local r2 tol 1e-6", {"solver.tolerance": 1e-6}),
     ("local relaxation", {"solver.local_relax": True}),
+    ("multigrid", {"solver.preconditioner": "multigrid"}),
 ]
 
 FIELDS = ["setting", "changes", "cells", "hours", "wall_s", "first_break_h", "newton", "cg"] + [
