@@ -23,7 +23,7 @@ def test_device_scalars_give_the_host_loops_iterates_and_few_round_trips():
     1 (r.z at the start) + ceil(i / 16) round trips."""
     host, rh = _run(0)
     assert get_scene("cube", "tiny").solver.cg_check_every == 16  # the default
-    for every in (1, 16):
+    for every in (1, 8, 16):  # 1: one fused iteration per launch; 8, 16: four per launch
         dev, rd = _run(every)
         assert np.array_equal(dev.state.pull("x"), host.state.pull("x"))
         assert np.array_equal(dev.state.spring_alive, host.state.spring_alive)

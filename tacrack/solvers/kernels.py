@@ -557,3 +557,61 @@ def max_ratio(spring_ratio: nd, partial: nd) -> ti.f64:
             best = ti.max(best, spring_ratio[s])
         partial[blk, 0] = best
     return _block_max(partial, nbs, 0)
+
+
+def _make_cg_iterations(k: int):
+    """A kernel running ``k`` iterations of the device-scalar PCG in one launch: each is
+    ``tangent_apply_dev`` then ``cg_update_dev``, the same loops in the same order (so the
+    same iterates bit for bit), unrolled at compile time; every top-level loop of the
+    unrolled body is still a parallel task of its own, run in order."""
+
+    @ti.kernel
+    def cg_iterations(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd,
+                      csr_offset: nd, csr_neighbour: nd, csr_spring: nd, spring_dir: nd,
+                      spring_ha: nd, spring_hb: nd, u: nd, r: nd, precond: nd, z: nd,
+                      partial: nd, scal: nd, table_z: ti.f64, table_x_max: ti.f64,
+                      contact_k: ti.f64, damp: ti.f64):
+        n = x.shape[0]
+        nb = (n + BLOCK - 1) // BLOCK
+        for _ in ti.static(range(k)):
+            for blk in range(nb):
+                if scal[CG_STATE] == 0.0:
+                    acc = 0.0
+                    for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+                        y = _tangent_row(i, p, x, node_mass, node_fixed, node_anchor_k,
+                                         csr_offset, csr_neighbour, csr_spring, spring_dir,
+                                         spring_ha, spring_hb, table_z, table_x_max,
+                                         contact_k, damp)
+                        acc += p[i].dot(y)
+                        q[i] = y
+                    partial[blk, 0] = acc
+            if scal[CG_STATE] == 0.0:
+                scal[CG_PQ] = _block_sum(partial, nb, 0)
+                if scal[CG_PQ] <= 0.0:
+                    scal[CG_STATE] = 2.0 if scal[CG_PQ] == 0.0 else 3.0
+            for blk in range(nb):
+                if scal[CG_STATE] == 0.0:
+                    alpha = scal[CG_RZ] / scal[CG_PQ]
+                    acc = 0.0
+                    for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+                        acc += _cg_row(i, alpha, u, p, r, q, precond, z)
+                    partial[blk, 0] = acc
+            if scal[CG_STATE] == 0.0:
+                rz = _block_sum(partial, nb, 0)
+                partial[nb, 1] = rz / scal[CG_RZ]
+                scal[CG_RZ] = rz
+                scal[CG_ITERS] += 1.0
+                if rz <= scal[CG_TARGET]:
+                    scal[CG_STATE] = 1.0
+                    partial[nb, 1] = 0.0
+            for i in z:
+                if scal[CG_STATE] == 0.0:
+                    p[i] = z[i] + partial[nb, 1] * p[i]
+
+    return cg_iterations
+
+
+CG_UNROLL = 4
+"""PCG iterations per launch of ``cg_iterations_dev`` (the device-scalar PCG)"""
+cg_iteration_dev = _make_cg_iterations(1)
+cg_iterations_dev = _make_cg_iterations(CG_UNROLL)

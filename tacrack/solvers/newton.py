@@ -245,10 +245,13 @@ class NewtonPCG:
         init[K.CG_RZ], init[K.CG_TARGET] = rz, (eta * eta) * rz
         scal.from_numpy(init)
         launched, s = 0, init
+        # CG_UNROLL iterations per launch where the looks at the scalars fall on whole
+        # launches (and never past max_cg); single ones otherwise: the same iterates
+        unroll = K.CG_UNROLL if self.check_every % K.CG_UNROLL == 0 else 1
         while launched < self.settings.max_cg:
-            mech.tangent_apply_dev(p, q, damp, scal)
-            K.cg_update_dev(u, p, r, q, self.precond, z, mech.partial, scal)
-            launched += 1
+            many = unroll > 1 and launched + unroll <= self.settings.max_cg
+            mech.cg_iterations(p, q, u, r, self.precond, z, damp, scal, unrolled=many)
+            launched += unroll if many else 1
             if launched % self.check_every == 0 or launched == self.settings.max_cg:
                 s = scal.to_numpy()
                 self.host_syncs += 1

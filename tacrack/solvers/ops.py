@@ -203,6 +203,15 @@ class Mechanics:
                             self.spring_ha, self.spring_hb, self.partial, scal,
                             *self.table_args(), damp)
 
+    def cg_iterations(self, p, q, u, r, precond, z, damp: float, scal, *, unrolled: bool):
+        """One (``unrolled``: ``kernels.CG_UNROLL``) iteration(s) of the device-scalar PCG in
+        one launch: ``tangent_apply_dev`` then ``kernels.cg_update_dev``, fused."""
+        m = self.model.dev
+        kern = K.cg_iterations_dev if unrolled else K.cg_iteration_dev
+        kern(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
+             m.csr_neighbour, m.csr_spring, self.spring_dir, self.spring_ha, self.spring_hb,
+             u, r, precond, z, self.partial, scal, *self.table_args(), damp)
+
     def omega2_bound(self) -> float:
         """Gershgorin bound of omega_max^2 [1/s^2] from the current stiffnesses."""
         m, d = self.model.dev, self.state.dev
