@@ -5,6 +5,7 @@ appends it to OUT/results.jsonl).
     python demos/crack_study.py layer MODEL SCALING T H L HOURS STEP [POLICY] [KEY=VALUE ...]
     python demos/crack_study.py cube MODEL SCALING N [HOURS] [POLICY] [RADIUS]
     python demos/crack_study.py stats FOLDER [FOLDER ...]        # face statistics of saved runs
+    python demos/crack_study.py map OUT.png FOLDER [FOLDER ...]  # top-face crack traces, last frame
 
 MODEL: surface | diffusion; SCALING: fixed | energy | gauge | cohesive. Runs go to OUT = out/study
 (set TACRACK_STUDY_OUT to change it).
@@ -23,10 +24,15 @@ import numpy as np
 OUT = Path(os.environ.get("TACRACK_STUDY_OUT", "out/study"))
 
 
+MERGE_CM = 0.25
+"""cuts on a grid line closer than this count as one crack in ``top_spacing_merged`` (the
+coarsest lattice's cell: a band of parallel cuts narrower than it is one crack)"""
+
+
 def stats(folder) -> dict:
     """{time_h: face statistics} of a run folder's snapshots (top face, mean of the sides,
     deepest crack below the drying faces)."""
-    from tacrack.analysis import deepest_crack, face_stats
+    from tacrack.analysis import deepest_crack, face_stats, open_fraction
     from tacrack.recorder import read_frame
     lat = np.load(Path(folder) / "lattice.npz")
     xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
@@ -37,15 +43,53 @@ def stats(folder) -> dict:
         t = float(z["time_h"])
         broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
         top = face_stats(xr, sn, broken, h, 2, hi[2])
+        merged = face_stats(xr, sn, broken, h, 2, hi[2], merge_cm=MERGE_CM)
+        rest0 = np.linalg.norm(xr[sn[:, 1]] - xr[sn[:, 0]], axis=1)
+        natural = rest0 * (z["spring_ratio_a"] if "spring_ratio_a" in z else 1.0)
+        opened = open_fraction(xr, np.asarray(z["node_position"], dtype=np.float64), sn, broken,
+                               natural, h, 2, hi[2])
         sides = [face_stats(xr, sn, broken, h, ax, v) for ax in (0, 1) for v in (lo[ax], hi[ax])]
         finite = [s.spacing_cm for s in sides if np.isfinite(s.spacing_cm)]
         faces = [(2, hi[2])] + [(ax, v) for ax in (0, 1) for v in (lo[ax], hi[ax])]
         out[t] = dict(broken=int(broken.sum()), top_frac=top.cracked_fraction,
-                      top_spacing=top.spacing_cm,
+                      top_spacing=top.spacing_cm, top_spacing_merged=merged.spacing_cm,
+                      top_open=opened,
                       side_frac=float(np.mean([s.cracked_fraction for s in sides])),
                       side_spacing=float(np.mean(finite)) if finite else float("inf"),
                       deepest=deepest_crack(xr, sn, broken, faces))
     return out
+
+
+def crack_map(out_png, folders):
+    """The top face's cracks in each run's last frame, one panel per run: every broken
+    spring lying in the face is drawn as the trace of the crack it opens (a segment of
+    one cell across the spring, through its middle), so a crack reads as a line."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+    from tacrack.recorder import read_frame
+    fig, axes = plt.subplots(1, len(folders), figsize=(4.2 * len(folders), 4.4), squeeze=False)
+    for ax, d in zip(axes[0], folders):
+        lat = np.load(Path(d) / "lattice.npz")
+        xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
+        z = read_frame(sorted(glob.glob(str(Path(d) / "snapshots" / "*.npz")))[-1])
+        broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
+        on = np.abs(xr[:, 2] - xr[:, 2].max()) < 1e-6 * h
+        m = broken & on[sn[:, 0]] & on[sn[:, 1]]
+        a, b = xr[sn[m, 0], :2], xr[sn[m, 1], :2]
+        mid, d2 = 0.5 * (a + b), b - a
+        perp = np.stack([-d2[:, 1], d2[:, 0]], axis=1)
+        perp *= 0.5 * h / np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), 1e-12)
+        ax.add_collection(LineCollection(np.stack([mid - perp, mid + perp], axis=1), lw=0.8,
+                                         color="k"))
+        ax.set_xlim(xr[:, 0].min(), xr[:, 0].max())
+        ax.set_ylim(xr[:, 1].min(), xr[:, 1].max())
+        ax.set_aspect("equal")
+        ax.set_title(f"{Path(d).name}\nh = {h:g} cm, {float(z['time_h']):g} h", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=90)
+    plt.close(fig)
 
 
 def _record(rec: dict):
@@ -126,6 +170,9 @@ def main(argv=None) -> int:
     if cmd == "stats":
         for d in args:
             print(d, json.dumps(stats(d)))
+        return 0
+    if cmd == "map":
+        crack_map(args[0], args[1:])
         return 0
     import taichi as ti
     ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)

@@ -145,9 +145,11 @@ class FaceStats:
 
 
 def face_stats(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
-               cell_size: float, axis: int, value: float) -> FaceStats:
+               cell_size: float, axis: int, value: float, merge_cm: float = 0.0) -> FaceStats:
     """Crack statistics of one plane face (x[axis] = value) of a box body. A crack that
-    crosses a grid line of the face cuts the cube edge on that line there."""
+    crosses a grid line of the face cuts the cube edge on that line there. Cut edges on a
+    line closer than ``merge_cm`` (and neighbouring ones, always) count as one crossing: a
+    physical width under which parallel cuts are one crack band, the same at every h."""
     tol = 1e-6 * cell_size
     on = np.abs(x_rest[:, axis] - value) < tol
     in_face = on[spring_nodes[:, 0]] & on[spring_nodes[:, 1]]
@@ -166,8 +168,30 @@ def face_stats(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
             pos = np.sort(g0[sel & broken])
             length += sel.sum() * cell_size
             if len(pos):
-                crossings += 1 + int((np.diff(pos) > 1).sum())
+                gap = np.diff(pos)
+                crossings += 1 + int(((gap > 1) & (gap * cell_size > merge_cm + tol)).sum())
     return FaceStats(frac, length / crossings if crossings else math.inf, crossings)
+
+
+def open_fraction(x_rest: np.ndarray, x: np.ndarray, spring_nodes: np.ndarray,
+                  broken: np.ndarray, natural: np.ndarray, cell_size: float, axis: int,
+                  value: float) -> float:
+    """How much of the face is open crack, measured along its grid lines: the openings of
+    the broken edges on them (current length less natural length, never below 0) over the
+    lines' rest length. The crack intensity of desiccation studies read along lines; it
+    is the cracks' opening, a physical length, so it does not grow with the number of
+    springs a crack cuts."""
+    tol = 1e-6 * cell_size
+    on = np.abs(x_rest[:, axis] - value) < tol
+    a, b = spring_nodes[:, 0], spring_nodes[:, 1]
+    d = x_rest[b] - x_rest[a]
+    length = np.linalg.norm(d, axis=1)
+    along = on[a] & on[b] & (np.abs(length - cell_size) < tol)
+    if not along.any():
+        return 0.0
+    cut = along & broken
+    opening = np.maximum(0.0, np.linalg.norm(x[b[cut]] - x[a[cut]], axis=1) - natural[cut])
+    return float(opening.sum() / (along.sum() * cell_size))
 
 
 def deepest_crack(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,

@@ -96,9 +96,6 @@ class DryingConfig:
     gauge_length: float = 0.4
     """[cm] the gauge of threshold_scaling = 'gauge' (default: the paper's cell, where the
     gauge is the spring itself)"""
-    gauge_cut: str = "spring"
-    """what a gauge chain that a break cuts measures from then on: 'spring', the spring's own
-    stretch; 'intact', the stretch over the unbroken part of the chain around the spring"""
     softening_teeth: int = 4
     """teeth of the cohesive spring's saw-tooth (threshold_scaling = 'cohesive'): each time
     a spring passes its tooth's strain it keeps a smaller stiffness; past the last it breaks
@@ -314,7 +311,6 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "threshold_scaling": "fixed | energy | gauge | cohesive",
         "gauge_length": "float (0, 1e4]",
         "softening_teeth": "int [1, 64]",
-        "gauge_cut": "spring | intact",
     },
     "moisture": {
         "diffusivity_wet": "float (0, 1]",

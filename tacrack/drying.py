@@ -57,33 +57,17 @@ class GaugeThresholds:
         state.sync()
         self.lattice, self.state = lat, state
         self.offsets, self.members = off, members
-        self.keep = model.config.drying.gauge_cut == "intact"
-        if self.keep:
-            self.owner, self.pos, self.lo, self.hi = fracture.chain_positions(lat, off, members)
 
     def cut(self, dead: np.ndarray):
-        """Springs whose gauge chain holds a spring that just stopped carrying load: with
-        ``drying.gauge_cut = 'spring'`` they measure their own stretch from now on (a gauge
-        across a crack would read its opening); with 'intact' their gauge shrinks to the
-        unbroken part of the chain around them, so near a crack the gauge stays of the
-        order of the gauge length instead of one cell."""
+        """Springs whose gauge chain holds a spring that just stopped carrying load measure
+        their own stretch from now on (a gauge across a crack would read its opening)."""
         cut = fracture.chains_through(self.offsets, self.members, dead)
-        if not len(cut):
-            return
-        st, lat = self.state, self.lattice
-        if self.keep:
-            a, b = fracture.intact_chain_ends(self.offsets, self.members, self.owner, self.pos,
-                                              self.lo, self.hi, cut, st.spring_alive,
-                                              lat.spring_nodes)
-            x0 = lat.node_position
-            st.spring_gauge_a[cut] = a
-            st.spring_gauge_b[cut] = b
-            st.spring_gauge_rest[cut] = np.linalg.norm(x0[b] - x0[a], axis=1)
-        else:
+        if len(cut):
+            st, lat = self.state, self.lattice
             st.spring_gauge_a[cut] = lat.spring_nodes[cut, 0]
             st.spring_gauge_b[cut] = lat.spring_nodes[cut, 1]
             st.spring_gauge_rest[cut] = lat.spring_rest_length[cut]
-        st.changed("spring_gauge_a", "spring_gauge_b", "spring_gauge_rest")
+            st.changed("spring_gauge_a", "spring_gauge_b", "spring_gauge_rest")
 
 
 class SofteningTeeth:

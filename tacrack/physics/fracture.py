@@ -129,61 +129,6 @@ def gauge_chains(lattice, gauge_length: float):
     return a, b, rest, offsets, member[srt]
 
 
-def chain_positions(lattice, offsets, members):
-    """For every entry of the gauge chains (``gauge_chains``' offsets / members): its
-    owner, its signed position along the owner's direction (0: the owner itself, +1 the
-    next spring towards the owner's second node), and its two nodes ordered along that
-    direction (lo, hi)."""
-    grid = np.asarray(lattice.node_grid, dtype=np.int64)
-    sn = lattice.spring_nodes.astype(np.int64)
-    owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
-    e = grid[sn[owner, 1]] - grid[sn[owner, 0]]
-    ee = np.einsum("ij,ij->i", e, e)
-    u, v = sn[members, 0], sn[members, 1]
-    base = 2 * grid[sn[owner, 0]] + e
-    pos = np.einsum("ij,ij->i", grid[u] + grid[v] - base, e) // (2 * ee)
-    u_first = np.einsum("ij,ij->i", grid[v] - grid[u], e) > 0
-    lo = np.where(u_first, u, v)
-    hi = np.where(u_first, v, u)
-    return owner, pos, lo, hi
-
-
-def intact_chain_ends(offsets, members, owner, pos, lo, hi, springs, alive, spring_nodes):
-    """The ends (a, b) of the unbroken part of the gauge chains of ``springs`` around each
-    spring: from the spring outwards, up to the first member that no longer carries load
-    on either side (``chain_positions`` gives the order)."""
-    springs = np.asarray(springs, dtype=np.int64)
-    a = spring_nodes[springs, 0].astype(np.int64).copy()
-    b = spring_nodes[springs, 1].astype(np.int64).copy()
-    idx = np.concatenate([np.arange(offsets[s], offsets[s + 1]) for s in springs])
-    which = np.repeat(np.arange(len(springs)), offsets[springs + 1] - offsets[springs])
-    p = pos[idx]
-    dead = ~alive[members[idx]]
-    # nearest dead member on each side; the chain reaches up to it
-    big = np.iinfo(np.int64).max // 4
-    near_neg = np.full(len(springs), -big)
-    near_pos = np.full(len(springs), big)
-    neg, pos_ = dead & (p < 0), dead & (p > 0)
-    np.maximum.at(near_neg, which[neg], p[neg])
-    np.minimum.at(near_pos, which[pos_], p[pos_])
-    # a: the farthest member on the negative side short of that dead one, its lo node
-    ok = (p <= 0) & (p > near_neg[which])
-    first = np.full(len(springs), big)
-    np.minimum.at(first, which[ok], p[ok])
-    ent = np.full(len(springs), -1)
-    hit = ok & (p == first[which])
-    ent[which[hit]] = idx[hit]
-    a = np.where(ent >= 0, lo[np.maximum(ent, 0)], a)
-    ok = (p >= 0) & (p < near_pos[which])
-    last = np.full(len(springs), -big)
-    np.maximum.at(last, which[ok], p[ok])
-    ent = np.full(len(springs), -1)
-    hit = ok & (p == last[which])
-    ent[which[hit]] = idx[hit]
-    b = np.where(ent >= 0, hi[np.maximum(ent, 0)], b)
-    return a, b
-
-
 def chains_through(offsets, members, springs) -> np.ndarray:
     """The springs whose gauge chain holds any of ``springs`` (each once, sorted)."""
     owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
