@@ -78,16 +78,18 @@ def layer(preset: str = "default") -> SceneConfig:
     """Clay in a dish, the classic desiccation experiment: a layer (0.5 cm thick; set it
     with --thickness) glued to the dish's floor, its sides held as a piece of an infinite
     layer (cuts through the layer that neither move sideways nor dry), drying 25 h. It
-    dries by moisture diffusion with the gauge threshold (docs/fracture.md: the surface
-    model's one-cell skin makes no sense for a layer whose whole depth dries; the cube and
-    the plate keep the paper's surface model, which reproduces its figures)."""
+    dries by moisture diffusion with the gauge threshold, and its weak places are regions of
+    the paper's cell (0.4 cm: ``drying.spread_length``), so its crack spacing converges under
+    refinement (docs/fracture.md: the surface model's one-cell skin makes no sense for a
+    layer whose whole depth dries; the cube and the plate keep the paper's surface model,
+    which reproduces its figures)."""
     side, h = LAYER_SIDE_CM[preset], LAYER_CELL_CM[preset]
     return SceneConfig(
         name="layer", size=(side, side, LAYER_THICKNESS_CM), cell_size=h, hours=25.0,
         frame_every_h=1.0 if preset != "tiny" else 5.0,
         support=SupportConfig(kind="glued", base_dries=False),
         drying=DryingConfig(stiffness_law="incremental", threshold_spread=0.1, hold_sides=True,
-                            model="diffusion", threshold_scaling="gauge"),
+                            model="diffusion", threshold_scaling="gauge", spread_length=0.4),
         solver=SOLVER_DEFAULT,
     )
 
