@@ -377,12 +377,16 @@ def _tangent_row(i, p: ti.template(), x: ti.template(), node_mass: ti.template()
 CG_RZ, CG_PQ, CG_TARGET, CG_STATE, CG_ITERS = 0, 1, 2, 3, 4
 
 
-@ti.kernel
-def tangent_apply_dev(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd,
-                      csr_offset: nd, csr_neighbour: nd, csr_spring: nd, spring_dir: nd,
-                      spring_ha: nd, spring_hb: nd, partial: nd, scal: nd, table_z: ti.f64,
-                      table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
-    """``tangent_apply`` of a running device-scalar PCG: p . q into scal[CG_PQ]."""
+@ti.func
+def _tangent_pass_dev(p: ti.template(), q: ti.template(), x: ti.template(),
+                      node_mass: ti.template(), node_fixed: ti.template(),
+                      node_anchor_k: ti.template(), csr_offset: ti.template(),
+                      csr_neighbour: ti.template(), csr_spring: ti.template(),
+                      spring_dir: ti.template(), spring_ha: ti.template(),
+                      spring_hb: ti.template(), partial: ti.template(), scal: ti.template(),
+                      table_z, table_x_max, contact_k, damp):
+    """q = (K + damp M) p and p . q into scal[CG_PQ], while the solve runs (a parallel
+    loop, then a serial sum: called at a kernel's top level, each stays a task of its own)."""
     n = x.shape[0]
     nb = (n + BLOCK - 1) // BLOCK
     for blk in range(nb):
@@ -401,6 +405,17 @@ def tangent_apply_dev(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_a
             scal[CG_STATE] = 2.0 if scal[CG_PQ] == 0.0 else 3.0
 
 
+@ti.kernel
+def tangent_apply_dev(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd,
+                      csr_offset: nd, csr_neighbour: nd, csr_spring: nd, spring_dir: nd,
+                      spring_ha: nd, spring_hb: nd, partial: nd, scal: nd, table_z: ti.f64,
+                      table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
+    """``tangent_apply`` of a running device-scalar PCG: p . q into scal[CG_PQ]."""
+    _tangent_pass_dev(p, q, x, node_mass, node_fixed, node_anchor_k, csr_offset, csr_neighbour,
+                      csr_spring, spring_dir, spring_ha, spring_hb, partial, scal, table_z,
+                      table_x_max, contact_k, damp)
+
+
 @ti.func
 def _cg_row(i, alpha, u: ti.template(), p: ti.template(), r: ti.template(), q: ti.template(),
             precond: ti.template(), z: ti.template()):
@@ -413,8 +428,10 @@ def _cg_row(i, alpha, u: ti.template(), p: ti.template(), r: ti.template(), q: t
     return ri.dot(zi)
 
 
-@ti.kernel
-def cg_update_dev(u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd, partial: nd, scal: nd):
+@ti.func
+def _update_pass_dev(u: ti.template(), p: ti.template(), r: ti.template(), q: ti.template(),
+                     precond: ti.template(), z: ti.template(), partial: ti.template(),
+                     scal: ti.template()):
     """``cg_update`` of a running device-scalar PCG, alpha = r.z / p.q taken on the device;
     stops the solve (state 1) once r.z reaches its target."""
     n = r.shape[0]
@@ -561,9 +578,9 @@ def max_ratio(spring_ratio: nd, partial: nd) -> ti.f64:
 
 def _make_cg_iterations(k: int):
     """A kernel running ``k`` iterations of the device-scalar PCG in one launch: each is
-    ``tangent_apply_dev`` then ``cg_update_dev``, the same loops in the same order (so the
-    same iterates bit for bit), unrolled at compile time; every top-level loop of the
-    unrolled body is still a parallel task of its own, run in order."""
+    the tangent pass then the update pass, the same loops in the same order (so the same
+    iterates bit for bit), unrolled at compile time; every top-level loop of the unrolled
+    body is still a parallel task of its own, run in order."""
 
     @ti.kernel
     def cg_iterations(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd,
@@ -571,42 +588,11 @@ def _make_cg_iterations(k: int):
                       spring_ha: nd, spring_hb: nd, u: nd, r: nd, precond: nd, z: nd,
                       partial: nd, scal: nd, table_z: ti.f64, table_x_max: ti.f64,
                       contact_k: ti.f64, damp: ti.f64):
-        n = x.shape[0]
-        nb = (n + BLOCK - 1) // BLOCK
         for _ in ti.static(range(k)):
-            for blk in range(nb):
-                if scal[CG_STATE] == 0.0:
-                    acc = 0.0
-                    for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-                        y = _tangent_row(i, p, x, node_mass, node_fixed, node_anchor_k,
-                                         csr_offset, csr_neighbour, csr_spring, spring_dir,
-                                         spring_ha, spring_hb, table_z, table_x_max,
-                                         contact_k, damp)
-                        acc += p[i].dot(y)
-                        q[i] = y
-                    partial[blk, 0] = acc
-            if scal[CG_STATE] == 0.0:
-                scal[CG_PQ] = _block_sum(partial, nb, 0)
-                if scal[CG_PQ] <= 0.0:
-                    scal[CG_STATE] = 2.0 if scal[CG_PQ] == 0.0 else 3.0
-            for blk in range(nb):
-                if scal[CG_STATE] == 0.0:
-                    alpha = scal[CG_RZ] / scal[CG_PQ]
-                    acc = 0.0
-                    for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-                        acc += _cg_row(i, alpha, u, p, r, q, precond, z)
-                    partial[blk, 0] = acc
-            if scal[CG_STATE] == 0.0:
-                rz = _block_sum(partial, nb, 0)
-                partial[nb, 1] = rz / scal[CG_RZ]
-                scal[CG_RZ] = rz
-                scal[CG_ITERS] += 1.0
-                if rz <= scal[CG_TARGET]:
-                    scal[CG_STATE] = 1.0
-                    partial[nb, 1] = 0.0
-            for i in z:
-                if scal[CG_STATE] == 0.0:
-                    p[i] = z[i] + partial[nb, 1] * p[i]
+            _tangent_pass_dev(p, q, x, node_mass, node_fixed, node_anchor_k, csr_offset,
+                              csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
+                              partial, scal, table_z, table_x_max, contact_k, damp)
+            _update_pass_dev(u, p, r, q, precond, z, partial, scal)
 
     return cg_iterations
 

@@ -236,7 +236,7 @@ class NewtonPCG:
 
     def _pcg_device(self, rz: float, eta: float, damp: float):
         """The PCG loop with alpha, beta and the stopping test on the device
-        (``kernels.cg_update_dev``): the host looks at the scalars every ``check_every``
+        (``kernels.cg_iterations_dev``): the host looks at the scalars every ``check_every``
         launches, and launches past the stop do nothing, so the iterates are those of the
         host loop. Returns (u, iterations, met negative curvature)."""
         mech, scal = self.mech, self.cg_scalars

@@ -205,7 +205,7 @@ class Mechanics:
 
     def cg_iterations(self, p, q, u, r, precond, z, damp: float, scal, *, unrolled: bool):
         """One (``unrolled``: ``kernels.CG_UNROLL``) iteration(s) of the device-scalar PCG in
-        one launch: ``tangent_apply_dev`` then ``kernels.cg_update_dev``, fused."""
+        one launch: the tangent pass then the update pass (``kernels._make_cg_iterations``)."""
         m = self.model.dev
         kern = K.cg_iterations_dev if unrolled else K.cg_iteration_dev
         kern(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
