@@ -167,9 +167,10 @@ def test_tiny_dish_breaks_into_polygons():
     gauge threshold): a drying layer held by its floor cracks into a connected network that
     cuts its top into polygons whose size is set by its thickness (Groisman and Kaplan 1994,
     Europhys. Lett. 25, 415: cell size proportional to the layer's thickness). Measured here
-    (tiny, h = 0.25 cm, 25 h): first break 12 h, 17 polygons of at least 4 cells, the crack
-    network spanning the whole dish, polygons about 1.2 cm (2.3 thicknesses) across; the
-    default preset (h = 0.125): 20 polygons of 1.3 cm, the network across 88 % (README)."""
+    (tiny, h = 0.25 cm, 25 h, weak places of 0.4 cm): first break 12 h, 18 polygons of at
+    least 4 cells, the crack network spanning the whole dish, polygons about 1.3 cm (2.6
+    thicknesses) across; the default preset (h = 0.125): 21 polygons of 1.3 cm, the network
+    across 95 % (README)."""
     cfg = get_scene("dish", "tiny")
     sim = Simulation(cfg)
     res = sim.run()
