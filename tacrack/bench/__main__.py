@@ -8,6 +8,7 @@ Subcommands (``spring`` when none is given); each has ``--quick`` and ``--out``
   stability  explicit step stability map, Gershgorin vs true limit, adaptive and implicit runs
   scaling    cost of cube runs against resolution n
   breaks     relaxation work per break round, global against local (solver.local_relax)
+  memory     bytes per spring (device arrays, host peak) and the largest cube in 24 GiB / 80 GB
   launches   kernel launches and the Python-side launch overhead of a cube run (cProfile)
   chart      speed against accuracy at the default resolution: crack statistics against a
              converged reference (tacrack.bench.chart)
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import sys
 
-COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "chart", "launches", "render", "gpu",
+COMMANDS = ("spring", "accuracy", "stability", "scaling", "breaks", "chart", "launches", "memory", "render", "gpu",
             "multigrid", "all")
 
 
@@ -81,6 +82,8 @@ def _dispatch(cmd, argv):
         from tacrack.bench import chart as mod
     elif cmd == "launches":
         from tacrack.bench import launches as mod
+    elif cmd == "memory":
+        from tacrack.bench import memory as mod
     mod.main(argv)
 
 
