@@ -90,3 +90,14 @@ def test_chart_statistics_follow_the_break_events_and_errors_are_relative():
     assert e == {"broken_17": pytest.approx(0.1), "top_frac_17": pytest.approx(0.2)}
     assert chart.relative_errors({"top_spacing_17": math.inf}, {"top_spacing_17": math.inf},
                                  stages=(17.0,)) == {"top_spacing_17": 0.0}
+
+
+def test_memory_bench_counts_the_lattice_springs_and_inverts_its_budget():
+    """springs_of(n) is the n^3 cube lattice's spring count (cube edges plus one diagonal per
+    face); largest_cube is the largest n whose linear memory model fits the budget."""
+    from tacrack.bench import memory
+    from tacrack.physics.lattice import build_box
+    for n in (1, 2, 3, 5):
+        assert memory.springs_of(n) == build_box((n, n, n), 1.0, density=1.0).spring_count
+    n = memory.largest_cube(100.0, 1e6, 1e9)
+    assert 1e6 + 100.0 * memory.springs_of(n) <= 1e9 < 1e6 + 100.0 * memory.springs_of(n + 1)
