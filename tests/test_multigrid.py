@@ -50,12 +50,12 @@ def _free_dofs(mech):
     return np.stack([((fixed >> c) & 1) == 0 for c in range(3)], axis=1).ravel()
 
 
-def _apply(newton, vec):
+def _apply(newton, vec, post=True):
     """B vec with the multigrid's current setup (vec (N, 3), masked)."""
-    mech = newton.mech
     newton.cg_r.from_numpy(vec)
     newton.cg_scalars.from_numpy(np.zeros(8))
-    newton.multigrid.apply(newton.cg_r, newton.cg_z, newton.precond, newton.cg_scalars)
+    newton.multigrid.apply(newton.cg_r, newton.cg_z, newton.precond, newton.cg_scalars,
+                           post=post)
     return newton.cg_z.to_numpy()
 
 
@@ -126,17 +126,8 @@ def test_the_v_cycle_is_symmetric_positive_definite():
         return worst
 
     assert asym(lambda v: _apply(newton, v)) <= 1e3 * EPS
-    smooth = newton.multigrid._smooth
-    calls = []
-
-    def pre_only(*args, accumulate, **kw):  # the post-smoothing skipped: not symmetric
-        calls.append(accumulate)
-        if not (accumulate and len(calls) % 2 == 0 and args[1] is newton.multigrid.fine["r"]):
-            smooth(*args, accumulate=accumulate, **kw)
-
-    newton.multigrid._smooth = pre_only
-    assert asym(lambda v: _apply(newton, v)) > 1e-3
-    newton.multigrid._smooth = smooth
+    # the same cycle without its post-smoothing (``post=False``): not symmetric
+    assert asym(lambda v: _apply(newton, v, post=False)) > 1e-3
 
 
 def _equilibrium_bound(mech, kmat, tol_scale):
@@ -150,15 +141,22 @@ def _equilibrium_bound(mech, kmat, tol_scale):
 
 def test_pcg_and_relaxation_match_block_jacobi_after_breaks_and_freezes():
     """On the 4^3 resting cube with 12 springs broken and two more nodes frozen after a first
-    relaxation (the hierarchy is rebuilt: a second setup), a relaxation with multigrid ends
-    within the bound of ``_equilibrium_bound`` of the block-Jacobi one; and one PCG solve
-    from the same state gives the block-Jacobi solution to within kappa(A) times the two
-    solutions' relative residuals (|du| / |u| <= kappa (|r1| + |r2|) / |f|, A du = r1 - r2)."""
+    relaxation, a relaxation with multigrid ends within the bound of ``_equilibrium_bound``
+    of the block-Jacobi one, both with the hierarchy rebuilt before every PCG solve
+    (``max_age = 1``) and with it lagged (never rebuilt: the coarse levels still hold the
+    broken springs and the frozen nodes' old rows; the prolongation masks the new ones);
+    and one PCG solve from the same state gives the block-Jacobi solution to within kappa(A)
+    times the two solutions' relative residuals (|du| / |u| <= kappa (|r1| + |r2|) / |f|,
+    A du = r1 - r2)."""
     results = {}
-    for pc in ("jacobi", "multigrid"):
+    for pc in ("jacobi", "lagged", "rebuilt"):
         mech, lat = _resting_cube(4)
-        newton = _newton(mech, pc)
+        newton = _newton(mech, "jacobi" if pc == "jacobi" else "multigrid")
+        if pc != "jacobi":
+            newton.multigrid.growth, newton.multigrid.max_age = (
+                (1e300, 0) if pc == "lagged" else (1.5, 1))
         newton.solve()
+        first = newton.multigrid.setups if pc != "jacobi" else 0
         alive = mech.state.spring_alive.copy()
         alive[np.arange(5, len(alive), len(alive) // 12)[:12]] = False
         mech.state.set("spring_alive", alive)
@@ -166,18 +164,27 @@ def test_pcg_and_relaxation_match_block_jacobi_after_breaks_and_freezes():
         frozen[[10, 20]] = True
         mech.state.set("node_frozen", frozen)
         mech.state.sync()
+        xf_before = mech.state.pull("x")[[10, 20]]
         r = newton.solve()
         assert r.residual <= TOL
-        if pc == "multigrid":
-            assert newton.multigrid.setups == 2
+        if pc == "lagged":
+            assert newton.multigrid.setups == 1  # built once, before the breaks
+            # the frozen nodes do not move although the hierarchy's prolongation predates them
+            assert np.array_equal(mech.state.pull("x")[[10, 20]], xf_before)
+        if pc == "rebuilt":
+            assert newton.multigrid.setups > first  # rebuilt after the breaks
         results[pc] = (mech, newton, mech.state.pull("x"))
     mech, _, xj = results["jacobi"]
-    _, _, xm = results["multigrid"]
     mech.geometry()
     _, scale = mech.forces()
     kmat = _dense_tangent(mech)
-    assert np.abs(xm - xj).max() <= _equilibrium_bound(mech, kmat, scale)
-    assert np.abs(xm - xj).max() > 0.0  # two different paths, not one solver twice
+    bound = _equilibrium_bound(mech, kmat, scale)
+    for pc in ("lagged", "rebuilt"):
+        xm = results[pc][2]
+        assert np.abs(xm - xj).max() <= bound
+        assert np.abs(xm - xj).max() > 0.0  # two different paths, not one solver twice
+    del results["lagged"]
+    results["multigrid"] = results.pop("rebuilt")
 
     # one linear solve from a disturbed state, both preconditioners, the same rhs
     sols = {}

@@ -6,7 +6,8 @@ backend on ``--threads`` threads, 1 by default: iteration counts do not depend o
 times are then comparable). Reported per size and preconditioner: Newton iterations per
 relaxation, CG iterations per Newton iteration, wall seconds, and for multigrid the setup
 count and seconds per setup; the wall-time ratio multigrid / jacobi; power-law exponents
-of CG per Newton against n (least squares in log-log).
+of CG per Newton against n (least squares in log-log); with ``--repeat``, Jacobi and the
+multigrid variants alternated; Taichi kernel launches per CG iteration (the whole run's).
 """
 import argparse
 import csv
@@ -17,9 +18,32 @@ from tacrack.bench import add_size_options, sizes_and_hours
 from tacrack.bench.scaling import fit
 
 
-def run_one(n: int, hours: float, preconditioner: str) -> dict:
+LAUNCHES = [0]
+
+
+def count_launches():
+    """Count every Taichi kernel launch of the process (``LAUNCHES[0]``): wraps
+    ``Kernel.launch_kernel`` (a Python call; its cost is noise against a launch's)."""
+    from taichi.lang import kernel_impl
+    kern = kernel_impl.Kernel
+    if getattr(kern, "_tacrack_counted", False):
+        return
+    orig = kern.launch_kernel
+
+    def launch(self, *args):
+        LAUNCHES[0] += 1
+        return orig(self, *args)
+
+    kern.launch_kernel = launch
+    kern._tacrack_counted = True
+
+
+def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
+    """The cube scene at n cells a side to ``hours`` (``mg``: ``Multigrid`` keyword
+    arguments, e.g. growth, max_age, degree_fine)."""
     from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
     from tacrack.simulation import Simulation
+    from tacrack.solvers import multigrid as MG
     cfg = with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / n, hours=hours,
                        frame_every_h=hours, **{"solver.preconditioner": preconditioner})
     relaxes = [0]
@@ -28,47 +52,68 @@ def run_one(n: int, hours: float, preconditioner: str) -> dict:
         if event == "relax":
             relaxes[0] += 1
 
-    sim = Simulation(cfg, observers=[watch])
+    saved = {k: getattr(MG.Multigrid.__init__, "__kwdefaults__")[k] for k in mg}
+    MG.Multigrid.__init__.__kwdefaults__.update(mg)
+    try:
+        sim = Simulation(cfg, observers=[watch])
+    finally:
+        MG.Multigrid.__init__.__kwdefaults__.update(saved)
+    launches0 = LAUNCHES[0]
     t0 = time.perf_counter()
     res = sim.run()
     wall = time.perf_counter() - t0
+    launches = LAUNCHES[0] - launches0
     newton = sum(f.relax_iterations for f in res.frames)
     cg = sum(f.cg_iterations for f in res.frames)
-    mg = sim.stepper.newton.multigrid
+    mgo = sim.stepper.newton.multigrid
     return {"n": n, "preconditioner": preconditioner, "hours": hours,
+            "options": " ".join(f"{k}={v}" for k, v in mg.items()),
             "nodes": sim.lattice.node_count, "springs": sim.lattice.spring_count,
             "relaxations": relaxes[0], "newton": newton, "cg": cg,
             "newton_per_relax": newton / max(1, relaxes[0]), "cg_per_newton": cg / max(1, newton),
             "breaks": len(res.broken_set()), "wall_s": wall,
-            "levels": len(mg.levels) + 1 if mg else 1,
-            "setups": mg.setups if mg else 0,
-            "setup_s_each": mg.setup_seconds / max(1, mg.setups) if mg else 0.0,
-            "setup_share": mg.setup_seconds / wall if mg else 0.0}
+            "launches_per_cg": launches / max(1, cg),
+            "levels": len(mgo.levels) + 1 if mgo else 1,
+            "setups": mgo.setups if mgo else 0,
+            "stale_rebuilds": mgo.rebuilds_stale if mgo else 0,
+            "setup_s_each": mgo.setup_seconds / max(1, mgo.setups) if mgo else 0.0,
+            "setup_share": mgo.setup_seconds / wall if mgo else 0.0}
 
 
-def run(*, sizes, hours, out: Path):
-    run_one(6, 0.5, "jacobi")  # warm-up: compile or load every kernel
-    run_one(6, 0.5, "multigrid")
+def run(*, sizes, hours, out: Path, repeat: int = 1, variants=({},)):
+    count_launches()
     rows = []
     for n, h in zip(sizes, hours):
-        pair = {}
-        for pc in ("jacobi", "multigrid"):
-            r = pair[pc] = run_one(n, h, pc)
-            rows.append(r)
-        pair["multigrid"]["wall_ratio"] = pair["multigrid"]["wall_s"] / pair["jacobi"]["wall_s"]
-        pair["jacobi"]["wall_ratio"] = 1.0
-        for pc, r in pair.items():
-            print(f"n={n:3d} {pc:9s} springs {r['springs']:7d} {h:5.2f} h  relax {r['relaxations']:3d}  "
-                  f"Newton/relax {r['newton_per_relax']:5.2f}  CG/Newton {r['cg_per_newton']:7.2f}  "
-                  f"breaks {r['breaks']:4d}  wall {r['wall_s']:7.2f} s  ratio {r['wall_ratio']:5.2f}"
-                  + (f"  levels {r['levels']}  setups {r['setups']} x {r['setup_s_each']:.3f} s "
-                     f"({100 * r['setup_share']:.0f}% of wall)" if pc == "multigrid" else ""),
-                  flush=True)
+        # warm-up: compile or load every kernel (the cycle's depends on the level count)
+        run_one(n, 0.25, "jacobi")
+        for v in variants:
+            run_one(n, 0.25, "multigrid", **v)
+        for rep in range(repeat):  # A B A B: jacobi, then each multigrid variant, repeated
+            j = run_one(n, h, "jacobi")
+            j["wall_ratio"], j["rep"] = 1.0, rep
+            rows.append(j)
+            pairs = [j]
+            for v in variants:
+                r = run_one(n, h, "multigrid", **v)
+                r["wall_ratio"], r["rep"] = r["wall_s"] / j["wall_s"], rep
+                rows.append(r)
+                pairs.append(r)
+            for r in pairs:
+                pc = r["preconditioner"]
+                print(f"n={n:3d} {pc:9s} {r['options']:24s} {h:5.2f} h  relax {r['relaxations']:3d}  "
+                      f"Newton/relax {r['newton_per_relax']:5.2f}  CG/Newton {r['cg_per_newton']:7.2f}  "
+                      f"breaks {r['breaks']:4d}  wall {r['wall_s']:7.2f} s  ratio {r['wall_ratio']:5.2f}  "
+                      f"launches/CG {r['launches_per_cg']:5.2f}"
+                      + (f"  levels {r['levels']}  setups {r['setups']} ({r['stale_rebuilds']} stale) "
+                         f"x {r['setup_s_each']:.3f} s ({100 * r['setup_share']:.1f}% of wall)"
+                         if pc == "multigrid" else ""),
+                      flush=True)
     fits = {}
     if len(sizes) >= 2:
         print("\nexponents of CG per Newton ~ n^p:")
         for pc in ("jacobi", "multigrid"):
-            sel = [r for r in rows if r["preconditioner"] == pc]
+            sel = [r for r in rows if r["preconditioner"] == pc and r["rep"] == 0
+                   and r["options"] == rows[1]["options"]]
             fits[pc] = fit([r["n"] for r in sel], [r["cg_per_newton"] for r in sel])[0]
             nr = fit([r["n"] for r in sel], [r["newton_per_relax"] for r in sel])[0]
             print(f"  {pc:9s} CG/Newton p = {fits[pc]:5.2f}   Newton/relax p = {nr:5.2f}")
@@ -87,12 +132,20 @@ def main(argv=None):
     add_size_options(ap, "n = 8, 12, 16 to 1 h")
     ap.add_argument("--threads", type=int, default=1,
                     help="Taichi CPU threads (default 1: comparable wall times)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs of each preconditioner per size, alternated (A B A B)")
+    ap.add_argument("--variant", action="append", default=None, metavar="K=V[,K=V]",
+                    help="a multigrid variant (Multigrid keyword arguments, e.g. "
+                         "growth=1e9,max_age=1 rebuilds every solve); repeatable")
     ap.add_argument("--out", type=Path, default=Path("docs/bench"))
     args = ap.parse_args(argv)
+    variants = [dict((k, float(v) if "." in v or "e" in v else int(v))
+                     for k, v in (kv.split("=") for kv in spec.split(",")))
+                for spec in args.variant] if args.variant else [{}]
     import taichi as ti
     ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN, offline_cache=True,
             cpu_max_num_threads=args.threads)
     sizes, hours = sizes_and_hours(args, quick=([8, 12, 16], [1.0]),
                                    full=([16, 24, 32, 48], [2.0]))
-    run(sizes=sizes, hours=hours, out=args.out)
+    run(sizes=sizes, hours=hours, out=args.out, repeat=args.repeat, variants=variants)
     return 0

@@ -37,6 +37,7 @@ a V-cycle makes no host round trip.
 """
 
 
+import math
 import time
 
 import numpy as np
@@ -49,8 +50,16 @@ _STATE = K.CG_STATE
 
 COARSEST = 32
 """a level with at most this many nodes is solved densely"""
-DEGREE = 2
-"""Chebyshev smoothing steps before and after each coarse correction"""
+DEGREE = 1
+"""Chebyshev smoothing steps before and after each coarse correction (coarse levels; 1: one
+damped block-Jacobi sweep)"""
+DEGREE_FINE = 1
+"""the same on the finest level"""
+GROWTH = 1.5
+"""rebuild the hierarchy when a solve's iterations per ln(1/eta) exceed this factor times
+the first one's after the last rebuild (``Multigrid.prepare``)"""
+MAX_AGE = 0
+"""rebuild at least every this many PCG solves (0: only by the growth rule)"""
 RATIO = 8.0
 """the smoother's interval is [LAMBDA_MAX / RATIO, LAMBDA_MAX]"""
 LAMBDA_MAX = 2.0
@@ -82,96 +91,261 @@ def _psd_row(i, p: ti.template(), x: ti.template(), node_mass: ti.template(),
     return y
 
 
-@ti.kernel
-def psd_apply(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, anchor_k: nd,
-              csr_offset: nd, csr_neighbour: nd, csr_spring: nd, spring_dir: nd,
-              spring_ha: nd, spring_hb: nd, table_z: ti.f64, table_x_max: ti.f64,
-              contact_k: ti.f64, damp: ti.f64, scal: nd):
-    for i in p:
-        if scal[_STATE] == 0.0:
-            q[i] = _psd_row(i, p, x, node_mass, node_fixed, anchor_k, csr_offset, csr_neighbour,
-                            csr_spring, spring_dir, spring_ha, spring_hb, table_z, table_x_max,
-                            contact_k, damp)
+@ti.func
+def _psd_row_w(i, w: ti.template(), k: ti.template(), x: ti.template(),
+               node_mass: ti.template(), node_fixed: ti.template(), anchor_k: ti.template(),
+               csr_offset: ti.template(), csr_neighbour: ti.template(),
+               csr_spring: ti.template(), spring_dir: ti.template(), spring_ha: ti.template(),
+               spring_hb: ti.template(), table_z, table_x_max, contact_k, damp):
+    """``_psd_row`` of the vector w[k, :] (the fine level's packed scratch)."""
+    y = ti.Vector([0.0, 0.0, 0.0])
+    if node_fixed[i] != 7:
+        pi = w[k, i]
+        for e in range(csr_offset[i], csr_offset[i + 1]):
+            s = csr_spring[e]
+            dp = pi - w[k, csr_neighbour[e]]
+            d = spring_dir[s]
+            ha = ti.max(spring_ha[s], 0.0)
+            hb = spring_ha[s] + spring_hb[s] - ha
+            y += ha * dp + (hb * d.dot(dp)) * d
+        y += K._node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, anchor_k[i]) * pi
+        y += (damp * node_mass[i]) * pi
+        y = K._mask(y, node_fixed[i])
+    return y
 
 
-@ti.kernel
-def bsr_apply(offset: nd, col: nd, val: nd, p: nd, q: nd, scal: nd):
-    """q = A p, A in block-CSR (row offsets, column of each block, the blocks)."""
-    for i in p:
-        if scal[_STATE] == 0.0:
-            y = val[offset[i]] @ p[col[offset[i]]]
-            for e in range(offset[i] + 1, offset[i + 1]):
-                y += val[e] @ p[col[e]]
-            q[i] = y
+@ti.func
+def _bsr_row(g, ro: ti.template(), col: ti.template(), val: ti.template(), cw: ti.template(),
+             k: ti.template()):
+    """Row g of a coarse operator (block-CSR, global indices) times cw[k, :]."""
+    y = ti.Vector.zero(ti.f64, 6)
+    for e in range(ro[g], ro[g + 1]):
+        y += val[e] @ cw[k, col[e]]
+    return y
 
 
-@ti.kernel
-def smooth_first(b: nd, dinv: nd, x: nd, d: nd, r: nd, c: ti.f64, accumulate: ti.i32,
-                 scal: nd):
-    """The first Chebyshev step from residual b: r = b, d = c D^-1 b, x = d (or x += d)."""
-    for i in b:
-        if scal[_STATE] == 0.0:
-            bi = b[i]
-            r[i] = bi
-            di = c * (dinv[i] @ bi)
-            d[i] = di
-            if accumulate != 0:
-                x[i] += di
-            else:
-                x[i] = di
+# the coarse levels' packed scratch cw[k, g] (g: a node of any coarse level, levels one after
+# the other): right-hand side, iterate, two Chebyshev directions, running residual
+_B, _X, _D, _R = 0, 1, 2, 4
+# the fine level's packed scratch fw[k, i]: two Chebyshev directions, running residual
+_FR = 2
 
 
-@ti.kernel
-def smooth_step(r: nd, ad: nd, dinv: nd, x: nd, d: nd, c1: ti.f64, c2: ti.f64, scal: nd):
-    """A later Chebyshev step: r -= A d, d = c1 d + c2 D^-1 r, x += d."""
-    for i in r:
-        if scal[_STATE] == 0.0:
-            ri = r[i] - ad[i]
-            r[i] = ri
-            di = c1 * d[i] + c2 * (dinv[i] @ ri)
-            d[i] = di
-            x[i] += di
+def chebyshev(degree: int, ratio: float):
+    """Chebyshev steps (c0 of the first, (c1, c2) of the later ones) on
+    [LAMBDA_MAX / ratio, LAMBDA_MAX]."""
+    b = LAMBDA_MAX
+    a = b / ratio
+    theta, delta = 0.5 * (b + a), 0.5 * (b - a)
+    sigma = theta / delta
+    rho = 1.0 / sigma
+    steps = []
+    for _ in range(degree - 1):
+        rho_new = 1.0 / (2.0 * sigma - rho)
+        steps.append((rho_new * rho, 2.0 * rho_new / delta))
+        rho = rho_new
+    return 1.0 / theta, steps
 
 
-@ti.kernel
-def sub_to(out: nd, a: nd, b: nd, scal: nd):
-    """out = a - b."""
-    for i in out:
-        if scal[_STATE] == 0.0:
-            out[i] = a[i] - b[i]
+_KERNELS = {}
 
 
-@ti.kernel
-def restrict(offset: nd, member: nd, prol: nd, r: nd, b: nd, scal: nd):
-    """b_I = sum over the members i of aggregate I of P_i^T r_i."""
-    for a in b:
-        if scal[_STATE] == 0.0:
-            i0 = member[offset[a]]
-            y = prol[i0].transpose() @ r[i0]
-            for e in range(offset[a] + 1, offset[a + 1]):
-                i = member[e]
-                y += prol[i].transpose() @ r[i]
-            b[a] = y
+def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
+                 iterate: bool, post: bool = True):
+    """The V-cycle (``iterate`` False: z = B r) or one whole PCG iteration with it (True: the
+    tangent product q = A p, u += alpha p, r -= alpha q, z = B r, r.z, the stopping test and
+    p = z + beta p) in ONE kernel, for a hierarchy of ``levels`` coarse levels (the last one
+    dense). Every step of the cycle is a top-level loop (a parallel task of its own, run in
+    order), unrolled at compile time over the levels and smoothing steps; the level bounds are
+    read from ``meta``. Fused per level: the Chebyshev steps (A d, the residual update and the
+    next direction in one pass), the residual with the restriction (computed per aggregate
+    from its members' rows), the first smoothing step of the level below with the restriction
+    (it needs only its own row), the post-smoothing's first step with the residual.
+    ``post`` False drops the post-smoothing (an unsymmetric cycle: the tests' negative
+    control only)."""
+    key = (levels, degree_fine, degree, float(ratio), iterate, post)
+    if key in _KERNELS:
+        return _KERNELS[key]
+    c0f, stf = chebyshev(degree_fine, ratio)
+    c0c, stc = chebyshev(degree, ratio)
+    nbsr = max(levels - 1, 0)  # block-CSR levels; the last coarse level is dense
+    BLOCK = K.BLOCK
+    rev = tuple(reversed(range(nbsr)))
 
+    @ti.kernel
+    def kern(p: nd, q: nd, u: nd, r: nd, z: nd, precond: nd, partial: nd, scal: nd,
+             x: nd, node_mass: nd, node_fixed: nd, anchor_k: nd, csr_offset: nd,
+             csr_neighbour: nd, csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd,
+             fw: nd, prol0: nd, parent0: nd, meta: nd, parent: nd, coff: nd, children: nd,
+             ro: nd, col: nd, val: nd, dinv: nd, prol: nd, ainv: nd, cw: nd,
+             table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
+        n = x.shape[0]
+        nb = (n + BLOCK - 1) // BLOCK
+        if ti.static(iterate):  # q = A p (the exact tangent), p.q, the curvature test
+            for blk in range(nb):
+                if scal[_STATE] == 0.0:
+                    acc = 0.0
+                    for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+                        y = K._tangent_row(i, p, x, node_mass, node_fixed, anchor_k, csr_offset,
+                                           csr_neighbour, csr_spring, spring_dir, spring_ha,
+                                           spring_hb, table_z, table_x_max, contact_k, damp)
+                        acc += p[i].dot(y)
+                        q[i] = y
+                    partial[blk, 0] = acc
+            if scal[_STATE] == 0.0:
+                scal[K.CG_PQ] = K._block_sum(partial, nb, 0)
+                if scal[K.CG_PQ] <= 0.0:
+                    scal[_STATE] = 2.0 if scal[K.CG_PQ] == 0.0 else 3.0
+        # fine level, pre-smoothing: the first Chebyshev step (with the CG update)
+        for i in r:
+            if scal[_STATE] == 0.0:
+                if ti.static(iterate):
+                    alpha = scal[K.CG_RZ] / scal[K.CG_PQ]
+                    u[i] += alpha * p[i]
+                    r[i] -= alpha * q[i]
+                ri = r[i]
+                fw[_FR, i] = ri
+                di = c0f * (precond[i] @ ri)
+                fw[0, i] = di
+                z[i] = di
+        for k in ti.static(range(degree_fine - 1)):
+            for i in r:
+                if scal[_STATE] == 0.0:
+                    ri = fw[_FR, i] - _psd_row_w(i, fw, k % 2, x, node_mass, node_fixed,
+                                                 anchor_k, csr_offset, csr_neighbour,
+                                                 csr_spring, spring_dir, spring_ha, spring_hb,
+                                                 table_z, table_x_max, contact_k, damp)
+                    fw[_FR, i] = ri
+                    di = stf[k][0] * fw[k % 2, i] + stf[k][1] * (precond[i] @ ri)
+                    fw[(k + 1) % 2, i] = di
+                    z[i] += di
+        if ti.static(levels > 0):
+            # restriction of the fine residual r - A z (computed per aggregate member) and
+            # the first smoothing step of level 1
+            for a in range(meta[0], meta[1]):
+                if scal[_STATE] == 0.0:
+                    y = ti.Vector.zero(ti.f64, 6)
+                    for t in range(coff[a], coff[a + 1]):
+                        i = children[t]
+                        res = r[i] - _psd_row(i, z, x, node_mass, node_fixed, anchor_k,
+                                              csr_offset, csr_neighbour, csr_spring,
+                                              spring_dir, spring_ha, spring_hb, table_z,
+                                              table_x_max, contact_k, damp)
+                        y += prol0[i].transpose() @ res
+                    cw[_B, a] = y
+                    if ti.static(levels > 1):
+                        d = c0c * (dinv[a] @ y)
+                        cw[_X, a] = d
+                        cw[_D, a] = d
+                        cw[_R, a] = y
+            # down the block-CSR levels
+            for lv in ti.static(range(nbsr)):
+                for k in ti.static(range(degree - 1)):
+                    for g in range(meta[lv], meta[lv + 1]):
+                        if scal[_STATE] == 0.0:
+                            rg = cw[_R, g] - _bsr_row(g, ro, col, val, cw, _D + k % 2)
+                            cw[_R, g] = rg
+                            d = stc[k][0] * cw[_D + k % 2, g] + stc[k][1] * (dinv[g] @ rg)
+                            cw[_D + (k + 1) % 2, g] = d
+                            cw[_X, g] += d
+                for a in range(meta[lv + 1], meta[lv + 2]):
+                    if scal[_STATE] == 0.0:
+                        y = ti.Vector.zero(ti.f64, 6)
+                        for t in range(coff[a], coff[a + 1]):
+                            c = children[t]
+                            res = cw[_B, c] - _bsr_row(c, ro, col, val, cw, _X)
+                            y += prol[c].transpose() @ res
+                        cw[_B, a] = y
+                        if ti.static(lv + 1 < nbsr):
+                            d = c0c * (dinv[a] @ y)
+                            cw[_X, a] = d
+                            cw[_D, a] = d
+                            cw[_R, a] = y
+            # the coarsest level: x = A^+ b
+            for g in range(meta[levels - 1], meta[levels]):
+                if scal[_STATE] == 0.0:
+                    s = meta[levels - 1]
+                    y = ti.Vector.zero(ti.f64, 6)
+                    for h in range(s, meta[levels]):
+                        y += ainv[g - s, h - s] @ cw[_B, h]
+                    cw[_X, g] = y
+            # up the block-CSR levels: prolongation, then post-smoothing
+            for lv in ti.static(rev):
+                for g in range(meta[lv], meta[lv + 1]):
+                    if scal[_STATE] == 0.0:
+                        cw[_X, g] += prol[g] @ cw[_X, parent[g]]
+                if ti.static(post):
+                    for g in range(meta[lv], meta[lv + 1]):
+                        if scal[_STATE] == 0.0:
+                            rg = cw[_B, g] - _bsr_row(g, ro, col, val, cw, _X)
+                            cw[_R, g] = rg
+                            cw[_D, g] = c0c * (dinv[g] @ rg)
+                    for k in ti.static(range(degree - 1)):
+                        for g in range(meta[lv], meta[lv + 1]):
+                            if scal[_STATE] == 0.0:
+                                rg = cw[_R, g] - _bsr_row(g, ro, col, val, cw, _D + k % 2)
+                                cw[_R, g] = rg
+                                d = stc[k][0] * cw[_D + k % 2, g] + stc[k][1] * (dinv[g] @ rg)
+                                cw[_D + (k + 1) % 2, g] = d
+                                if ti.static(k == 0):
+                                    cw[_X, g] += cw[_D, g]
+                                cw[_X, g] += d
+                    if ti.static(degree == 1):
+                        for g in range(meta[lv], meta[lv + 1]):
+                            if scal[_STATE] == 0.0:
+                                cw[_X, g] += cw[_D, g]
+            # the fine level: prolongation (masked: the hierarchy may predate the masks)
+            for i in z:
+                if scal[_STATE] == 0.0:
+                    z[i] += K._mask(prol0[i] @ cw[_X, parent0[i]], node_fixed[i])
+            if ti.static(post):
+                for i in r:
+                    if scal[_STATE] == 0.0:
+                        ri = r[i] - _psd_row(i, z, x, node_mass, node_fixed, anchor_k,
+                                             csr_offset, csr_neighbour, csr_spring, spring_dir,
+                                             spring_ha, spring_hb, table_z, table_x_max,
+                                             contact_k, damp)
+                        fw[_FR, i] = ri
+                        fw[0, i] = c0f * (precond[i] @ ri)
+                for k in ti.static(range(degree_fine - 1)):
+                    for i in r:
+                        if scal[_STATE] == 0.0:
+                            ri = fw[_FR, i] - _psd_row_w(i, fw, k % 2, x, node_mass, node_fixed,
+                                                         anchor_k, csr_offset, csr_neighbour,
+                                                         csr_spring, spring_dir, spring_ha,
+                                                         spring_hb, table_z, table_x_max,
+                                                         contact_k, damp)
+                            fw[_FR, i] = ri
+                            di = stf[k][0] * fw[k % 2, i] + stf[k][1] * (precond[i] @ ri)
+                            fw[(k + 1) % 2, i] = di
+                            if ti.static(k == 0):
+                                z[i] += fw[0, i]
+                            z[i] += di
+                if ti.static(degree_fine == 1):
+                    for i in z:
+                        if scal[_STATE] == 0.0:
+                            z[i] += fw[0, i]
+        if ti.static(iterate):  # r.z (deterministic blocks), the stopping test, p = z + beta p
+            for blk in range(nb):
+                if scal[_STATE] == 0.0:
+                    acc = 0.0
+                    for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+                        acc += r[i].dot(z[i])
+                    partial[blk, 0] = acc
+            if scal[_STATE] == 0.0:
+                rz = K._block_sum(partial, nb, 0)
+                partial[nb, 1] = rz / scal[K.CG_RZ]
+                scal[K.CG_RZ] = rz
+                scal[K.CG_ITERS] += 1.0
+                if rz <= scal[K.CG_TARGET]:
+                    scal[_STATE] = 1.0
+                    partial[nb, 1] = 0.0
+            for i in z:
+                if scal[_STATE] == 0.0:
+                    p[i] = z[i] + partial[nb, 1] * p[i]
 
-@ti.kernel
-def prolong(agg: nd, prol: nd, e: nd, x: nd, scal: nd):
-    """x_i += P_i e_agg(i)."""
-    for i in x:
-        if scal[_STATE] == 0.0:
-            x[i] += prol[i] @ e[agg[i]]
-
-
-@ti.kernel
-def dense_solve(ainv: nd, b: nd, x: nd, scal: nd):
-    """x = A^+ b on the coarsest level (A^+ as blocks (n, n))."""
-    n = b.shape[0]
-    for i in range(n):
-        if scal[_STATE] == 0.0:
-            y = ainv[i, 0] @ b[0]
-            for j in range(1, n):
-                y += ainv[i, j] @ b[j]
-            x[i] = y
+    _KERNELS[key] = kern
+    return kern
 
 
 @ti.kernel
@@ -221,40 +395,6 @@ def assemble_nodes(offset: nd, member: nd, slot_diag: nd, prol: nd, x: nd, node_
                     pm[c, r] = pm[c, r] * dg[c]
             acc += prol[i].transpose() @ pm
         val[slot_diag[a]] += acc
-
-
-@ti.kernel
-def cg_step_dev(u: nd, p: nd, r: nd, q: nd, scal: nd):
-    """u += alpha p, r -= alpha q with alpha = r.z / p.q (a running device-scalar PCG)."""
-    for i in u:
-        if scal[_STATE] == 0.0:
-            alpha = scal[K.CG_RZ] / scal[K.CG_PQ]
-            u[i] += alpha * p[i]
-            r[i] -= alpha * q[i]
-
-
-@ti.kernel
-def cg_direction_dev(r: nd, z: nd, p: nd, partial: nd, scal: nd):
-    """r.z (deterministic blocks), the stopping test, p = z + (r.z / r.z_old) p."""
-    n = r.shape[0]
-    nb = (n + K.BLOCK - 1) // K.BLOCK
-    for blk in range(nb):
-        if scal[_STATE] == 0.0:
-            acc = 0.0
-            for i in range(blk * K.BLOCK, ti.min(n, blk * K.BLOCK + K.BLOCK)):
-                acc += r[i].dot(z[i])
-            partial[blk, 0] = acc
-    if scal[_STATE] == 0.0:
-        rz = K._block_sum(partial, nb, 0)
-        partial[nb, 1] = rz / scal[K.CG_RZ]
-        scal[K.CG_RZ] = rz
-        scal[K.CG_ITERS] += 1.0
-        if rz <= scal[K.CG_TARGET]:
-            scal[_STATE] = 1.0
-            partial[nb, 1] = 0.0
-    for i in z:
-        if scal[_STATE] == 0.0:
-            p[i] = z[i] + partial[nb, 1] * p[i]
 
 
 # --- numpy setup ---------------------------------------------------------------------------
@@ -313,10 +453,11 @@ class Multigrid:
     """The hierarchy of one lattice and its Taichi scratch; ``setup`` rebuilds its values
     from the current geometry, ``apply`` runs one V-cycle."""
 
-    def __init__(self, mech, *, degree: int = DEGREE, ratio: float = RATIO,
-                 coarsest: int = COARSEST):
+    def __init__(self, mech, *, degree: int = DEGREE, degree_fine: int = DEGREE_FINE,
+                 ratio: float = RATIO, coarsest: int = COARSEST, growth: float = GROWTH,
+                 max_age: int = MAX_AGE):
         self.mech = mech
-        self.degree, self.ratio = int(degree), float(ratio)
+        self.degree, self.degree_fine, self.ratio = int(degree), int(degree_fine), float(ratio)
         m = mech.model
         lat = m.lattice
         n = mech.node_count
@@ -343,6 +484,9 @@ class Multigrid:
         self._allocate()
         self.setups = 0
         self.setup_seconds = 0.0
+        self.launches = 0
+        self.growth, self.max_age = float(growth), int(max_age)
+        self.age, self.base_rate, self.last_stale, self.rebuilds_stale = 0, None, False, 0
 
     # --- sparsity (fixed per lattice) ----------------------------------------------------
     def _pattern(self):
@@ -384,33 +528,55 @@ class Multigrid:
         return lv.rows, lv.cols
 
     def _allocate(self):
+        """Taichi arrays: the level-1 assembly's, and the cycle's packed ones (every coarse
+        level one after the other in global numbering: ``meta`` its starts)."""
         n = self.mech.node_count
-        vec3 = lambda k: ti.Vector.ndarray(3, ti.f64, shape=k)  # noqa: E731
-        vec6 = lambda k: ti.Vector.ndarray(6, ti.f64, shape=k)  # noqa: E731
-        self.fine = {name: vec3(n) for name in ("d", "r", "ad")}
+        lvs = self.levels
         self.prol0 = ti.Matrix.ndarray(3, 6, ti.f64, shape=max(n, 1))
-        for i, lv in enumerate(self.levels):
-            lv.dev = {name: vec6(lv.count) for name in ("b", "x", "d", "r", "ad")}
-            for name in ("agg", "member", "offset"):
-                arr = getattr(lv, name)
-                lv.dev[name] = ti.ndarray(ti.i32, shape=len(arr))
-                lv.dev[name].from_numpy(arr)
-            if i == 0:
-                for name in ("term_code", "term_offset", "slot_diag"):
-                    arr = getattr(lv, name).astype(np.int32)
-                    lv.dev[name] = ti.ndarray(ti.i32, shape=len(arr))
-                    lv.dev[name].from_numpy(arr)
-            if i > 0:
-                lv.dev["prol"] = ti.Matrix.ndarray(6, 6, ti.f64, shape=len(lv.agg))
+        self.fw = ti.Vector.ndarray(3, ti.f64, shape=(3, max(n, 1)))
+        if lvs:
+            v = lvs[0].dev = {}
+            for name in ("offset", "member", "term_code", "term_offset", "slot_diag"):
+                arr = getattr(lvs[0], name).astype(np.int32)
+                v[name] = ti.ndarray(ti.i32, shape=len(arr))
+                v[name].from_numpy(arr)
+            v["val"] = ti.Matrix.ndarray(6, 6, ti.f64, shape=len(lvs[0].rows))
+        start = np.concatenate([[0], np.cumsum([lv.count for lv in lvs])]).astype(np.int64)
+        self.start = start
+        total = int(start[-1])
+        parent = np.zeros(max(total, 1), np.int32)
+        coff, children, ro, col = [np.zeros(1, np.int64)], [], [np.zeros(1, np.int64)], []
+        base_c = base_e = 0
+        for k, lv in enumerate(lvs):
+            if k + 1 < len(lvs):
+                parent[start[k]:start[k + 1]] = start[k + 1] + lvs[k + 1].agg
+            kids = lv.member.astype(np.int64) + (start[k - 1] if k > 0 else 0)
+            children.append(kids)
+            coff.append(lv.offset[1:].astype(np.int64) + base_c)
+            base_c += len(kids)
             if lv.dense:
-                lv.dev["ainv"] = ti.Matrix.ndarray(6, 6, ti.f64, shape=(lv.count, lv.count))
-            lv.dev["val"] = ti.Matrix.ndarray(6, 6, ti.f64, shape=len(lv.rows))
-            if not lv.dense:
-                lv.dev["dinv"] = ti.Matrix.ndarray(6, 6, ti.f64, shape=lv.count)
-                lv.dev["row_offset"] = ti.ndarray(ti.i32, shape=lv.count + 1)
-                lv.dev["row_offset"].from_numpy(lv.row_offset)
-                lv.dev["col"] = ti.ndarray(ti.i32, shape=len(lv.cols))
-                lv.dev["col"].from_numpy(lv.cols.astype(np.int32))
+                ro.append(np.full(lv.count, base_e, np.int64))
+            else:
+                ro.append(lv.row_offset[1:].astype(np.int64) + base_e)
+                col.append(lv.cols.astype(np.int64) + start[k])
+                base_e += len(lv.cols)
+        self.nnz = base_e
+        ints = {"meta": start, "parent": parent,
+                "coff": np.concatenate(coff), "children": np.concatenate(children or [[0]]),
+                "ro": np.concatenate(ro), "col": np.concatenate(col or [[0]]),
+                "parent0": lvs[0].agg if lvs else np.zeros(max(n, 1))}
+        self.dev = {}
+        for name, arr in ints.items():
+            self.dev[name] = ti.ndarray(ti.i32, shape=max(len(arr), 1))
+            self.dev[name].from_numpy(np.asarray(arr, np.int32))
+        m6 = lambda k: ti.Matrix.ndarray(6, 6, ti.f64, shape=max(k, 1))  # noqa: E731
+        self.dev["val"], self.dev["dinv"], self.dev["prol"] = m6(base_e), m6(total), m6(total)
+        m = lvs[-1].count if lvs else 1
+        self.dev["ainv"] = ti.Matrix.ndarray(6, 6, ti.f64, shape=(m, m))
+        self.dev["cw"] = ti.Vector.ndarray(6, ti.f64, shape=(5, max(total, 1)))
+        self._val = np.zeros((max(base_e, 1), 6, 6))
+        self._dinv = np.zeros((max(total, 1), 6, 6))
+        self._prol = np.zeros((max(total, 1), 6, 6))
 
     # --- values ----------------------------------------------------------------------------
     def setup(self, damp: float):
@@ -423,10 +589,15 @@ class Multigrid:
             mats = self._assemble_first(damp)
             for i, lv in enumerate(self.levels):
                 if i > 0:
-                    mats = self._galerkin(self.levels[i - 1], lv, mats)
-                self._finish(lv, mats)
+                    mats = self._galerkin(self.levels[i - 1], lv, mats, i)
+                self._finish(lv, mats, i)
+            self.dev["val"].from_numpy(self._val)
+            self.dev["dinv"].from_numpy(self._dinv)
+            self.dev["prol"].from_numpy(self._prol)
         self.setups += 1
         self.setup_seconds += time.perf_counter() - t0
+        self.age = 0
+        self.base_rate = None
 
     def _assemble_first(self, damp):
         mech, m = self.mech, self.mech.model
@@ -449,10 +620,9 @@ class Multigrid:
                          mech.spring_dir, mech.spring_ha, mech.spring_hb, v["val"])
         assemble_nodes(v["offset"], v["member"], v["slot_diag"], self.prol0, mech.x,
                        md.node_mass, mech.anchor_k_eff, v["val"], *mech.table_args(), damp)
-        vals = v["val"].to_numpy()
-        return vals
+        return v["val"].to_numpy()
 
-    def _galerkin(self, up, lv, vals_up):
+    def _galerkin(self, up, lv, vals_up, i):
         """A_lv = P^T A_up P (P the 6x6 rigid-motion blocks of lv's aggregates of up's nodes)."""
         cnt = np.maximum(np.diff(lv.offset), 1)
         centre = np.stack([np.bincount(lv.agg, up.centre[:, c], lv.count) for c in range(3)], 1)
@@ -462,93 +632,74 @@ class Multigrid:
         prol[:, :3, :3] = np.eye(3)
         prol[:, :3, 3:] = -_cross((up.centre - centre[lv.agg]) / lv.size)
         prol[:, 3:, 3:] = (up.size / lv.size) * np.eye(3)
-        lv.dev["prol"].from_numpy(prol)
+        self._prol[self.start[i - 1]:self.start[i]] = prol
         contrib = np.swapaxes(prol[up.rows], 1, 2) @ vals_up @ prol[up.cols]
         return _accumulate(lv.slot_up, contrib, len(lv.rows))
 
-    def _finish(self, lv, vals):
+    def _finish(self, lv, vals, i):
         if lv.dense:
             m = lv.count * 6
             dense = np.zeros((lv.count, 6, lv.count, 6))
             dense[lv.rows, :, lv.cols, :] = vals
             dense = dense.reshape(m, m)
             inv = _pinv_blocks(dense[None])[0].reshape(lv.count, 6, lv.count, 6)
-            lv.dev["ainv"].from_numpy(np.ascontiguousarray(inv.transpose(0, 2, 1, 3)))
+            self.dev["ainv"].from_numpy(np.ascontiguousarray(inv.transpose(0, 2, 1, 3)))
         else:
-            if lv is not self.levels[0]:
-                lv.dev["val"].from_numpy(vals)
+            e0 = int(self.dev_row_base(i))
+            self._val[e0:e0 + len(vals)] = vals
             dslot = np.searchsorted(lv.rows * lv.count + lv.cols,
                                     np.arange(lv.count, dtype=np.int64) * (lv.count + 1))
-            diag = vals[dslot]
-            lv.dev["dinv"].from_numpy(_pinv_blocks(diag))
+            self._dinv[self.start[i]:self.start[i + 1]] = _pinv_blocks(vals[dslot])
+
+    def dev_row_base(self, i):
+        """First block of coarse level i in the packed block-CSR."""
+        return sum(len(lv.cols) for lv in self.levels[:i] if not lv.dense)
+
+    # --- reuse across Newton steps and solves ------------------------------------------------
+    def prepare(self, damp: float) -> bool:
+        """Before a PCG solve: rebuild the hierarchy if it has gone stale, by the rule
+        (``growth``, ``max_age``): never built; ``max_age`` PCG solves since the rebuild; or
+        the last solve's iterations above ``growth`` x the rate measured by the first solve
+        after the rebuild (iterations per ln(1 / eta), eta its relative tolerance), plus 2
+        (the count's granularity). Returns whether it rebuilt. The finest level is always the
+        current operator (applied matrix-free), so a lagged hierarchy changes iteration
+        counts only: the cycle stays SPD whatever the coarse operators."""
+        stale = (self.setups == 0 or (self.max_age and self.age >= self.max_age)
+                 or self.last_stale)
+        if stale:
+            self.setup(damp)
+            self.rebuilds_stale += int(self.setups > 1)
+        self.age += 1
+        self.last_stale = False
+        return stale
+
+    def record(self, iterations: int, eta: float):
+        """A PCG solve's iterations at relative tolerance eta (``prepare``'s rule)."""
+        scale = max(math.log(1.0 / max(eta, 1e-300)), 1e-3)
+        if self.base_rate is None:
+            self.base_rate = iterations / scale
+        elif iterations > self.growth * self.base_rate * scale + 2.0:
+            self.last_stale = True
 
     # --- the V-cycle ---------------------------------------------------------------------------
-    def _coefficients(self):
-        """Chebyshev steps (c0 of the first, (c1, c2) of the later ones) on [b / ratio, b]."""
-        b = LAMBDA_MAX
-        a = b / self.ratio
-        theta, delta = 0.5 * (b + a), 0.5 * (b - a)
-        sigma = theta / delta
-        rho = 1.0 / sigma
-        steps = []
-        for _ in range(self.degree - 1):
-            rho_new = 1.0 / (2.0 * sigma - rho)
-            steps.append((rho_new * rho, 2.0 * rho_new / delta))
-            rho = rho_new
-        return 1.0 / theta, steps
+    def _launch(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True):
+        mech, md, dv = self.mech, self.mech.model.dev, self.dev
+        kern = cycle_kernel(len(self.levels), self.degree_fine, self.degree, self.ratio,
+                            iterate=iterate, post=post)
+        kern(p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass, mech.node_fixed,
+             mech.anchor_k_eff, md.csr_offset, md.csr_neighbour, md.csr_spring, mech.spring_dir,
+             mech.spring_ha, mech.spring_hb, self.fw, self.prol0, dv["parent0"], dv["meta"],
+             dv["parent"], dv["coff"], dv["children"], dv["ro"], dv["col"], dv["val"],
+             dv["dinv"], dv["prol"], dv["ainv"], dv["cw"], *mech.table_args(), damp)
+        self.launches += 1
 
-    def apply(self, r, z, precond, scal):
-        """z = B r: one V-cycle (``precond``: the fine level's inverse diagonal blocks,
-        ``kernels.block_jacobi`` of the same tangent; ``scal``: the PCG's device scalars, the
-        cycle does nothing once they say stopped)."""
-        mech, m = self.mech, self.mech.model.dev
-        damp = self.damp
-        c0, steps = self._coefficients()
-        f = self.fine
+    def apply(self, r, z, precond, scal, *, post=True):
+        """z = B r: one V-cycle, one launch (``precond``: the fine level's inverse diagonal
+        blocks, ``kernels.block_jacobi`` of the same tangent; ``scal``: the PCG's device
+        scalars, the cycle does nothing once they say stopped; ``post`` False: the
+        unsymmetric cycle without post-smoothing, for the tests only)."""
+        self._launch(False, r, r, r, r, z, precond, self.mech.partial, scal, self.damp, post)
 
-        def op(p, q):
-            psd_apply(p, q, mech.x, m.node_mass, mech.node_fixed, mech.anchor_k_eff,
-                      m.csr_offset, m.csr_neighbour, m.csr_spring, mech.spring_dir,
-                      mech.spring_ha, mech.spring_hb, *mech.table_args(), damp, scal)
-
-        self._smooth(op, r, precond, z, f, c0, steps, scal, accumulate=False)
-        if not self.levels:
-            return
-        op(z, f["ad"])
-        sub_to(f["r"], r, f["ad"], scal)
-        lv = self.levels[0]
-        restrict(lv.dev["offset"], lv.dev["member"], self.prol0, f["r"], lv.dev["b"], scal)
-        self._cycle(0, c0, steps, scal)
-        prolong(lv.dev["agg"], self.prol0, lv.dev["x"], z, scal)
-        op(z, f["ad"])
-        sub_to(f["r"], r, f["ad"], scal)
-        self._smooth(op, f["r"], precond, z, f, c0, steps, scal, accumulate=True)
-
-    def _smooth(self, op, b, dinv, x, w, c0, steps, scal, *, accumulate):
-        """Chebyshev smoothing of A x = b from x (0 unless ``accumulate``); b is the residual
-        at the start (copied into w['r'], where the steps update it; b may be w['r'])."""
-        smooth_first(b, dinv, x, w["d"], w["r"], c0, int(accumulate), scal)
-        for c1, c2 in steps:
-            op(w["d"], w["ad"])
-            smooth_step(w["r"], w["ad"], dinv, x, w["d"], c1, c2, scal)
-
-    def _cycle(self, i, c0, steps, scal):
-        lv = self.levels[i]
-        v = lv.dev
-        if lv.dense:
-            dense_solve(v["ainv"], v["b"], v["x"], scal)
-            return
-
-        def op(p, q):
-            bsr_apply(v["row_offset"], v["col"], v["val"], p, q, scal)
-
-        self._smooth(op, v["b"], v["dinv"], v["x"], v, c0, steps, scal, accumulate=False)
-        nxt = self.levels[i + 1]
-        op(v["x"], v["ad"])
-        sub_to(v["r"], v["b"], v["ad"], scal)
-        restrict(nxt.dev["offset"], nxt.dev["member"], nxt.dev["prol"], v["r"], nxt.dev["b"], scal)
-        self._cycle(i + 1, c0, steps, scal)
-        prolong(nxt.dev["agg"], nxt.dev["prol"], nxt.dev["x"], v["x"], scal)
-        op(v["x"], v["ad"])
-        sub_to(v["r"], v["b"], v["ad"], scal)
-        self._smooth(op, v["r"], v["dinv"], v["x"], v, c0, steps, scal, accumulate=True)
+    def iterate(self, p, q, u, r, z, precond, scal, damp):
+        """One whole device-scalar PCG iteration with z = B r, one launch (``cycle_kernel``)."""
+        self._launch(True, p, q, u, r, z, precond, self.mech.partial, scal, damp)

@@ -57,7 +57,8 @@ class NewtonSettings:
     loop, two round trips per iteration: the same iterates bit for bit"""
     preconditioner: str = "jacobi"
     """'jacobi': the inverse 3x3 diagonal blocks; 'multigrid': one aggregation V-cycle
-    (``tacrack.solvers.multigrid``), rebuilt at the start of every solve"""
+    (``tacrack.solvers.multigrid``), its coarse levels rebuilt when they have gone stale
+    (``Multigrid.prepare``)"""
 
     @staticmethod
     def from_config(solver) -> "NewtonSettings":
@@ -139,7 +140,6 @@ class NewtonPCG:
         out.history.append(rel)
         damp, damp_unit = 0.0, mech.model.damp_unit
         stalled_at_rounding = False
-        built = False  # the multigrid hierarchy, rebuilt once per solve (its first tangent)
         while out.newton_iterations < st.max_newton and rel > tol and math.isfinite(rel):
             eta = max(min(st.cg_tolerance, rel), 0.5 * tol / rel)
             clamp = out.newton_iterations == 0
@@ -147,12 +147,12 @@ class NewtonPCG:
                 mech.geometry(clamp=True)
             while True:
                 mech.block_jacobi(self.precond, problem.shift + damp)
-                if self.multigrid is not None:
-                    if not built:
-                        self.multigrid.setup(problem.shift + damp)
-                        built = True
+                if self.multigrid is not None:  # rebuilt only when stale (its ``prepare``)
+                    self.multigrid.prepare(problem.shift + damp)
                     self.multigrid.damp = problem.shift + damp  # the fine level: current
                 u, iters, indefinite = self.pcg(mech.force, eta, problem.shift + damp)
+                if self.multigrid is not None:
+                    self.multigrid.record(iters, eta)
                 out.cg_iterations += iters
                 if not indefinite or clamp:
                     break
@@ -263,7 +263,6 @@ class NewtonPCG:
         """The PCG with one multigrid V-cycle as z = B r (``tacrack.solvers.multigrid``): the
         device-scalar loop, looked at every ``check_every`` iterations (0: after every one,
         the same iterates). Returns (u, iterations, met negative curvature)."""
-        from tacrack.solvers import multigrid as MG
         mech, scal, mg = self.mech, self.cg_scalars, self.multigrid
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
         r.copy_from(rhs)
@@ -281,10 +280,7 @@ class NewtonPCG:
         every = self.check_every or 1
         launched, s = 0, init
         while launched < self.settings.max_cg:
-            mech.tangent_apply_dev(p, q, damp, scal)
-            MG.cg_step_dev(u, p, r, q, scal)
-            mg.apply(r, z, self.precond, scal)
-            MG.cg_direction_dev(r, z, p, mech.partial, scal)
+            mg.iterate(p, q, u, r, z, self.precond, scal, damp)  # one launch per iteration
             launched += 1
             if launched % every == 0 or launched == self.settings.max_cg:
                 s = scal.to_numpy()
