@@ -1,6 +1,8 @@
 """The multigrid preconditioner (solver.preconditioner = 'multigrid', issue 11 item 2):
 symmetric positive definite, the same solutions and equilibria as block-Jacobi, fewer
 iterations, rebuilt after breaks and freezes, the same iterates on both PCG paths."""
+import math
+
 import numpy as np
 import pytest
 import taichi as ti
@@ -246,3 +248,33 @@ def test_both_pcg_paths_give_the_same_iterates_through_breaks():
     cg = sum(f.cg_iterations for f in rd.frames)
     newton = sum(f.relax_iterations for f in rd.frames)
     assert d.stepper.newton.host_syncs <= 3 * newton + cg / 16
+
+
+def test_the_hierarchy_is_rebuilt_when_the_rule_says_it_is_stale():
+    """``Multigrid.prepare`` rebuilds exactly when its rule says: on the first solve; when the
+    last solve's iterations exceed ``growth`` x the first solve's rate after the rebuild
+    (iterations per ln(1 / eta)) plus 2; after ``max_age`` solves; never otherwise."""
+    mech, lat = _resting_cube(8)
+    newton = _newton(mech, "multigrid")
+    mg = newton.multigrid
+    mg.growth, mg.max_age = 1.5, 0
+    _setup(newton)
+    assert mg.setups == 1
+    assert not mg.prepare(0.0) and mg.setups == 1  # fresh: kept
+    eta = math.exp(-2.0)  # ln(1 / eta) = 2
+    mg.record(6, eta)  # the base rate: 3 per unit of ln(1 / eta)
+    for iters in (6, 3, 11):  # <= 1.5 x 3 x 2 + 2 = 11: kept
+        assert not mg.prepare(0.0)
+        mg.record(iters, eta)
+    assert mg.setups == 1 and mg.rebuilds_stale == 0
+    assert not mg.prepare(0.0)
+    mg.record(12, eta)  # 12 > 11: stale
+    assert mg.prepare(0.0) and mg.setups == 2 and mg.rebuilds_stale == 1
+    mg.record(12, eta)  # the new base: 6 per unit
+    assert not mg.prepare(0.0)
+    mg.record(20, eta)  # <= 1.5 x 6 x 2 + 2 = 20
+    assert not mg.prepare(0.0) and mg.setups == 2
+    mg.max_age = 4  # a hierarchy serves at most 4 solves
+    mg.record(1, eta)
+    assert not mg.prepare(0.0)  # the fourth on this one
+    assert mg.prepare(0.0) and mg.setups == 3

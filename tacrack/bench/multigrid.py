@@ -59,9 +59,9 @@ def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
     finally:
         MG.Multigrid.__init__.__kwdefaults__.update(saved)
     launches0 = LAUNCHES[0]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = sim.run()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     launches = LAUNCHES[0] - launches0
     newton = sum(f.relax_iterations for f in res.frames)
     cg = sum(f.cg_iterations for f in res.frames)
@@ -71,11 +71,12 @@ def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
             "nodes": sim.lattice.node_count, "springs": sim.lattice.spring_count,
             "relaxations": relaxes[0], "newton": newton, "cg": cg,
             "newton_per_relax": newton / max(1, relaxes[0]), "cg_per_newton": cg / max(1, newton),
-            "breaks": len(res.broken_set()), "wall_s": wall,
+            "breaks": len(res.broken_set()), "wall_s": wall, "cpu_s": cpu,
             "launches_per_cg": launches / max(1, cg),
             "levels": len(mgo.levels) + 1 if mgo else 1,
             "setups": mgo.setups if mgo else 0,
-            "stale_rebuilds": mgo.rebuilds_stale if mgo else 0,
+            "rebuilds_by_rule": mgo.rebuilds_stale if mgo else 0,
+            "pcg_solves": mgo.solves if mgo else 0,
             "setup_s_each": mgo.setup_seconds / max(1, mgo.setups) if mgo else 0.0,
             "setup_share": mgo.setup_seconds / wall if mgo else 0.0}
 
@@ -90,12 +91,13 @@ def run(*, sizes, hours, out: Path, repeat: int = 1, variants=({},)):
             run_one(n, 0.25, "multigrid", **v)
         for rep in range(repeat):  # A B A B: jacobi, then each multigrid variant, repeated
             j = run_one(n, h, "jacobi")
-            j["wall_ratio"], j["rep"] = 1.0, rep
+            j["wall_ratio"], j["rep"], j["cpu_ratio"] = 1.0, rep, 1.0
             rows.append(j)
             pairs = [j]
             for v in variants:
                 r = run_one(n, h, "multigrid", **v)
                 r["wall_ratio"], r["rep"] = r["wall_s"] / j["wall_s"], rep
+                r["cpu_ratio"] = r["cpu_s"] / j["cpu_s"]
                 rows.append(r)
                 pairs.append(r)
             for r in pairs:
@@ -103,8 +105,9 @@ def run(*, sizes, hours, out: Path, repeat: int = 1, variants=({},)):
                 print(f"n={n:3d} {pc:9s} {r['options']:24s} {h:5.2f} h  relax {r['relaxations']:3d}  "
                       f"Newton/relax {r['newton_per_relax']:5.2f}  CG/Newton {r['cg_per_newton']:7.2f}  "
                       f"breaks {r['breaks']:4d}  wall {r['wall_s']:7.2f} s  ratio {r['wall_ratio']:5.2f}  "
+                      f"cpu {r['cpu_s']:7.2f} s  ratio {r['cpu_ratio']:5.2f}  "
                       f"launches/CG {r['launches_per_cg']:5.2f}"
-                      + (f"  levels {r['levels']}  setups {r['setups']} ({r['stale_rebuilds']} stale) "
+                      + (f"  levels {r['levels']}  setups {r['setups']} (for {r['pcg_solves']} PCG solves) "
                          f"x {r['setup_s_each']:.3f} s ({100 * r['setup_share']:.1f}% of wall)"
                          if pc == "multigrid" else ""),
                       flush=True)

@@ -29,11 +29,16 @@ A-norm; pre- and post-smoothing apply the same polynomial (its error propagator 
 A-self-adjoint), and with a symmetric positive semi-definite coarse solve the V-cycle is
 symmetric positive definite on the free dofs (B = S_bar + (I - S A) P B_c P^T (I - A S),
 S_bar = 2 S - S A S > 0): PCG stays valid. That holds for any coarse operator, so the
-coarse levels may lag the geometry (rebuilt once per relaxation, ``NewtonPCG``).
+coarse levels may lag the geometry: ``Multigrid.prepare`` keeps the hierarchy across Newton
+steps and solves (through drying, breaks, freezes) until a solve's iterations show it stale
+(more than ``GROWTH`` times the rate just after the rebuild) or ``MAX_AGE`` solves; masks
+that changed since are applied by the fine prolongation (so held dofs stay held).
 
-Every kernel takes the device-scalar PCG's scalars and does nothing once the solve has
-stopped (launches past the stop cost nothing but the launch), and none returns a value:
-a V-cycle makes no host round trip.
+One launch per PCG iteration (``cycle_kernel``): the tangent product, the CG update, the whole
+V-cycle and the direction update are top-level loops of one kernel, unrolled at compile time
+over the levels (all coarse levels packed in one numbering), every one guarded by the device
+scalars, so a stopped solve's further launches do nothing and no launch returns a value: a
+V-cycle makes no host round trip.
 """
 
 
@@ -115,12 +120,18 @@ def _psd_row_w(i, w: ti.template(), k: ti.template(), x: ti.template(),
 
 
 @ti.func
-def _bsr_row(g, ro: ti.template(), col: ti.template(), val: ti.template(), cw: ti.template(),
-             k: ti.template()):
-    """Row g of a coarse operator (block-CSR, global indices) times cw[k, :]."""
+def _bsr_row(g, ro: ti.template(), col: ti.template(), sym: ti.template(),
+             val: ti.template(), cw: ti.template(), k: ti.template()):
+    """Row g of a coarse operator (block-CSR, global indices) times cw[k, :]. Only the blocks
+    on and above the diagonal are stored (half the memory traffic): block e is val[sym[e] - 1]
+    if sym[e] > 0, else the transpose of val[-sym[e] - 1]."""
     y = ti.Vector.zero(ti.f64, 6)
     for e in range(ro[g], ro[g + 1]):
-        y += val[e] @ cw[k, col[e]]
+        t = sym[e]
+        if t > 0:
+            y += val[t - 1] @ cw[k, col[e]]
+        else:
+            y += val[-t - 1].transpose() @ cw[k, col[e]]
     return y
 
 
@@ -177,7 +188,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
              x: nd, node_mass: nd, node_fixed: nd, anchor_k: nd, csr_offset: nd,
              csr_neighbour: nd, csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd,
              fw: nd, prol0: nd, parent0: nd, meta: nd, parent: nd, coff: nd, children: nd,
-             ro: nd, col: nd, val: nd, dinv: nd, prol: nd, ainv: nd, cw: nd,
+             ro: nd, col: nd, sym: nd, val: nd, dinv: nd, prol: nd, ainv: nd, cw: nd,
              table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
         n = x.shape[0]
         nb = (n + BLOCK - 1) // BLOCK
@@ -243,7 +254,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                 for k in ti.static(range(degree - 1)):
                     for g in range(meta[lv], meta[lv + 1]):
                         if scal[_STATE] == 0.0:
-                            rg = cw[_R, g] - _bsr_row(g, ro, col, val, cw, _D + k % 2)
+                            rg = cw[_R, g] - _bsr_row(g, ro, col, sym, val, cw, _D + k % 2)
                             cw[_R, g] = rg
                             d = stc[k][0] * cw[_D + k % 2, g] + stc[k][1] * (dinv[g] @ rg)
                             cw[_D + (k + 1) % 2, g] = d
@@ -253,7 +264,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                         y = ti.Vector.zero(ti.f64, 6)
                         for t in range(coff[a], coff[a + 1]):
                             c = children[t]
-                            res = cw[_B, c] - _bsr_row(c, ro, col, val, cw, _X)
+                            res = cw[_B, c] - _bsr_row(c, ro, col, sym, val, cw, _X)
                             y += prol[c].transpose() @ res
                         cw[_B, a] = y
                         if ti.static(lv + 1 < nbsr):
@@ -277,13 +288,13 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                 if ti.static(post):
                     for g in range(meta[lv], meta[lv + 1]):
                         if scal[_STATE] == 0.0:
-                            rg = cw[_B, g] - _bsr_row(g, ro, col, val, cw, _X)
+                            rg = cw[_B, g] - _bsr_row(g, ro, col, sym, val, cw, _X)
                             cw[_R, g] = rg
                             cw[_D, g] = c0c * (dinv[g] @ rg)
                     for k in ti.static(range(degree - 1)):
                         for g in range(meta[lv], meta[lv + 1]):
                             if scal[_STATE] == 0.0:
-                                rg = cw[_R, g] - _bsr_row(g, ro, col, val, cw, _D + k % 2)
+                                rg = cw[_R, g] - _bsr_row(g, ro, col, sym, val, cw, _D + k % 2)
                                 cw[_R, g] = rg
                                 d = stc[k][0] * cw[_D + k % 2, g] + stc[k][1] * (dinv[g] @ rg)
                                 cw[_D + (k + 1) % 2, g] = d
@@ -485,6 +496,9 @@ class Multigrid:
         self.setups = 0
         self.setup_seconds = 0.0
         self.launches = 0
+        self.solves = 0
+        self.last_iterations = 1
+        """the last PCG solve's iterations (where the next one first looks at its scalars)"""
         self.growth, self.max_age = float(growth), int(max_age)
         self.age, self.base_rate, self.last_stale, self.rebuilds_stale = 0, None, False, 0
 
@@ -546,7 +560,8 @@ class Multigrid:
         total = int(start[-1])
         parent = np.zeros(max(total, 1), np.int32)
         coff, children, ro, col = [np.zeros(1, np.int64)], [], [np.zeros(1, np.int64)], []
-        base_c = base_e = 0
+        base_c = base_e = base_u = 0
+        sym = []
         for k, lv in enumerate(lvs):
             if k + 1 < len(lvs):
                 parent[start[k]:start[k + 1]] = start[k + 1] + lvs[k + 1].agg
@@ -559,22 +574,32 @@ class Multigrid:
             else:
                 ro.append(lv.row_offset[1:].astype(np.int64) + base_e)
                 col.append(lv.cols.astype(np.int64) + start[k])
+                # the stored (upper) blocks: slot of each entry, of its transpose if below
+                key = lv.rows * lv.count + lv.cols
+                upper = lv.rows <= lv.cols
+                lv.upper = np.nonzero(upper)[0]
+                slot = np.full(len(key), -1, np.int64)
+                slot[lv.upper] = base_u + np.arange(len(lv.upper))
+                tr = np.searchsorted(key, lv.cols * lv.count + lv.rows)
+                sym.append(np.where(upper, slot + 1, -(slot[tr] + 1)))
                 base_e += len(lv.cols)
-        self.nnz = base_e
+                base_u += len(lv.upper)
+        self.nnz, self.nnz_stored = base_e, base_u
         ints = {"meta": start, "parent": parent,
                 "coff": np.concatenate(coff), "children": np.concatenate(children or [[0]]),
                 "ro": np.concatenate(ro), "col": np.concatenate(col or [[0]]),
+                "sym": np.concatenate(sym or [[1]]),
                 "parent0": lvs[0].agg if lvs else np.zeros(max(n, 1))}
         self.dev = {}
         for name, arr in ints.items():
             self.dev[name] = ti.ndarray(ti.i32, shape=max(len(arr), 1))
             self.dev[name].from_numpy(np.asarray(arr, np.int32))
         m6 = lambda k: ti.Matrix.ndarray(6, 6, ti.f64, shape=max(k, 1))  # noqa: E731
-        self.dev["val"], self.dev["dinv"], self.dev["prol"] = m6(base_e), m6(total), m6(total)
+        self.dev["val"], self.dev["dinv"], self.dev["prol"] = m6(base_u), m6(total), m6(total)
         m = lvs[-1].count if lvs else 1
         self.dev["ainv"] = ti.Matrix.ndarray(6, 6, ti.f64, shape=(m, m))
         self.dev["cw"] = ti.Vector.ndarray(6, ti.f64, shape=(5, max(total, 1)))
-        self._val = np.zeros((max(base_e, 1), 6, 6))
+        self._val = np.zeros((max(base_u, 1), 6, 6))
         self._dinv = np.zeros((max(total, 1), 6, 6))
         self._prol = np.zeros((max(total, 1), 6, 6))
 
@@ -645,15 +670,15 @@ class Multigrid:
             inv = _pinv_blocks(dense[None])[0].reshape(lv.count, 6, lv.count, 6)
             self.dev["ainv"].from_numpy(np.ascontiguousarray(inv.transpose(0, 2, 1, 3)))
         else:
-            e0 = int(self.dev_row_base(i))
-            self._val[e0:e0 + len(vals)] = vals
+            e0 = int(self.stored_base(i))
+            self._val[e0:e0 + len(lv.upper)] = vals[lv.upper]
             dslot = np.searchsorted(lv.rows * lv.count + lv.cols,
                                     np.arange(lv.count, dtype=np.int64) * (lv.count + 1))
             self._dinv[self.start[i]:self.start[i + 1]] = _pinv_blocks(vals[dslot])
 
-    def dev_row_base(self, i):
-        """First block of coarse level i in the packed block-CSR."""
-        return sum(len(lv.cols) for lv in self.levels[:i] if not lv.dense)
+    def stored_base(self, i):
+        """First stored block of coarse level i in the packed block-CSR."""
+        return sum(len(lv.upper) for lv in self.levels[:i] if not lv.dense)
 
     # --- reuse across Newton steps and solves ------------------------------------------------
     def prepare(self, damp: float) -> bool:
@@ -675,6 +700,7 @@ class Multigrid:
 
     def record(self, iterations: int, eta: float):
         """A PCG solve's iterations at relative tolerance eta (``prepare``'s rule)."""
+        self.solves += 1
         scale = max(math.log(1.0 / max(eta, 1e-300)), 1e-3)
         if self.base_rate is None:
             self.base_rate = iterations / scale
@@ -689,7 +715,7 @@ class Multigrid:
         kern(p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass, mech.node_fixed,
              mech.anchor_k_eff, md.csr_offset, md.csr_neighbour, md.csr_spring, mech.spring_dir,
              mech.spring_ha, mech.spring_hb, self.fw, self.prol0, dv["parent0"], dv["meta"],
-             dv["parent"], dv["coff"], dv["children"], dv["ro"], dv["col"], dv["val"],
+             dv["parent"], dv["coff"], dv["children"], dv["ro"], dv["col"], dv["sym"], dv["val"],
              dv["dinv"], dv["prol"], dv["ainv"], dv["cw"], *mech.table_args(), damp)
         self.launches += 1
 
