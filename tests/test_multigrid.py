@@ -1,6 +1,7 @@
 """The multigrid preconditioner (solver.preconditioner = 'multigrid', issue 11 item 2):
 symmetric positive definite, the same solutions and equilibria as block-Jacobi, fewer
-iterations, rebuilt after breaks and freezes, the same iterates on both PCG paths."""
+iterations, the same equilibria with the hierarchy lagged through breaks and freezes or
+rebuilt, rebuilt when the rule says it is stale, the same iterates on both PCG paths."""
 import math
 
 import numpy as np
@@ -226,11 +227,12 @@ def test_fewer_iterations_than_block_jacobi_on_a_16_cube():
 
 
 def test_both_pcg_paths_give_the_same_iterates_through_breaks():
-    """The tiny cube to 13 h (past the onset: break rounds, a rebuild per relaxation) with
-    multigrid: the host loop (cg_check_every = 0) and the device-scalar loop (16) give the
-    same positions, breaks and iteration counts bit for bit, the device one with at most
-    1 + 1 + ceil(i / 16) round trips per solve; and the run breaks springs like block-Jacobi's
-    (the count within a quarter: different iterates pick different first breaks)."""
+    """The tiny cube to 13 h (past the onset: break rounds, the hierarchy reused across them)
+    with multigrid: the host loop (cg_check_every = 0) and the device-scalar loop (16) give the
+    same positions, breaks and iteration counts bit for bit, the device one with few round
+    trips (at most 3 per Newton step plus one per 16 CG iterations); the run breaks springs
+    like block-Jacobi's (the count within a quarter: different iterates pick different first
+    breaks); and the hierarchy served many solves (under a tenth as many setups)."""
     runs = {}
     for pc, every in (("multigrid", 0), ("multigrid", 16), ("jacobi", 16)):
         cfg = with_changes(get_scene("cube", "tiny"), hours=13.0,
@@ -248,6 +250,9 @@ def test_both_pcg_paths_give_the_same_iterates_through_breaks():
     cg = sum(f.cg_iterations for f in rd.frames)
     newton = sum(f.relax_iterations for f in rd.frames)
     assert d.stepper.newton.host_syncs <= 3 * newton + cg / 16
+    # the hierarchy was reused across the solves (drying, break rounds), not rebuilt per solve
+    mg = d.stepper.newton.multigrid
+    assert mg.solves >= newton and mg.setups < mg.solves / 10
 
 
 def test_the_hierarchy_is_rebuilt_when_the_rule_says_it_is_stale():

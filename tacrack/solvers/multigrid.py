@@ -63,6 +63,8 @@ DEGREE_FINE = 1
 GROWTH = 1.5
 """rebuild the hierarchy when a solve's iterations per ln(1/eta) exceed this factor times
 the first one's after the last rebuild (``Multigrid.prepare``)"""
+FIRST = 2
+"""the first coarsening's aggregates: FIRST^3 fine nodes (2 x 2 x 2 after it)"""
 MAX_AGE = 0
 """rebuild at least every this many PCG solves (0: only by the growth rule)"""
 RATIO = 8.0
@@ -466,7 +468,7 @@ class Multigrid:
 
     def __init__(self, mech, *, degree: int = DEGREE, degree_fine: int = DEGREE_FINE,
                  ratio: float = RATIO, coarsest: int = COARSEST, growth: float = GROWTH,
-                 max_age: int = MAX_AGE):
+                 max_age: int = MAX_AGE, first: int = FIRST):
         self.mech = mech
         self.degree, self.degree_fine, self.ratio = int(degree), int(degree_fine), float(ratio)
         m = mech.model
@@ -479,14 +481,15 @@ class Multigrid:
         size = float(m.lattice.cell_size)
         count = n
         while count > coarsest:
-            g = grid // 2
+            f = first if not self.levels else 2
+            g = grid // f
             span = g.max(axis=0) + 1
             keys, agg = _group((g[:, 0] * span[1] + g[:, 1]) * span[2] + g[:, 2])
             cg = np.stack([keys // (span[1] * span[2]), (keys // span[2]) % span[1],
                            keys % span[2]], axis=1)
             if len(keys) == count:  # nothing merged (a degenerate grid): stop
                 break
-            size *= 2.0
+            size *= float(f)
             self.levels.append(_Level(agg, len(keys), cg, size))
             grid, count = cg, len(keys)
         if self.levels:
