@@ -9,8 +9,8 @@ block-Jacobi preconditioner's PSD part, ``kernels.block_jacobi``), masked like t
 Hierarchy (topology fixed per lattice, values rebuilt by ``setup``):
 - level 0: the lattice's nodes (3 dofs), the operator applied matrix-free from the springs
   (``_psd_row``: the current geometry, so the finest level is never stale);
-- level l >= 1: aggregates of 2 x 2 x 2 level l-1 nodes on the integer grid
-  (``Lattice.node_grid`` halved l times), 6 dofs each (3 translations, 3 rotations about the
+- level l >= 1: aggregates of 2 x 2 x 2 level l-1 nodes on the integer grid (3 x 3 x 3 fine
+  nodes for level 1, ``FIRST``; ``Lattice.node_grid`` divided), 6 dofs each (3 translations, 3 rotations about the
   aggregate's centre scaled by its size): the unsmoothed tentative prolongator P whose
   columns are the rigid motions of an aggregate restricted to it, rows of held components
   zero. Coarse operators are Galerkin, A_{l+1} = P^T A_l P, assembled in numpy: level 1 from
@@ -60,11 +60,13 @@ DEGREE = 1
 damped block-Jacobi sweep)"""
 DEGREE_FINE = 1
 """the same on the finest level"""
-GROWTH = 1.5
+GROWTH = 1.25
 """rebuild the hierarchy when a solve's iterations per ln(1/eta) exceed this factor times
 the first one's after the last rebuild (``Multigrid.prepare``)"""
-FIRST = 2
-"""the first coarsening's aggregates: FIRST^3 fine nodes (2 x 2 x 2 after it)"""
+FIRST = 3
+"""the first coarsening's aggregates: FIRST^3 fine nodes (2 x 2 x 2 after it); 3 makes level 1
+3.4x smaller than 2 (its block-CSR passes cost about as much as a fine one) for as many CG
+iterations (docs/benchmarks.md, section 7)"""
 MAX_AGE = 0
 """rebuild at least every this many PCG solves (0: only by the growth rule)"""
 RATIO = 8.0
