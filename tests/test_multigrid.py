@@ -91,8 +91,9 @@ def test_the_v_cycle_is_symmetric_positive_definite():
     rounding and positive definite on the free dofs. Rounding: every entry of B is a sum of
     products along the cycle whose terms are at most max|B| in size, through some 10^2 operations,
     each good to eps; so |B - B^T| <= 10^3 eps max|B| (a factor 10 to spare). On an 8^3 cube
-    (a block-CSR level between) (Ba).b = a.(Bb) for random a, b to the same bound relative to
-    |Ba| |b|; the same check fails for a cycle made unsymmetric (post-smoothing dropped)."""
+    with 2^3 first aggregates and a 12^3 one with the default 3^3 (block-CSR levels between)
+    (Ba).b = a.(Bb) for random a, b to the same bound relative to |Ba| |b|; the same check
+    fails for a cycle made unsymmetric (post-smoothing dropped)."""
     mech, lat = _resting_cube(4)
     newton = _newton(mech, "multigrid")
     _setup(newton)
@@ -111,26 +112,28 @@ def test_the_v_cycle_is_symmetric_positive_definite():
     w = np.linalg.eigvalsh(0.5 * (b + b.T))
     assert w.min() > 0.0 and w.min() > 1e3 * EPS * w.max()  # definite beyond rounding
 
-    mech, lat = _resting_cube(8)
-    newton = _newton(mech, "multigrid")
-    _setup(newton)
-    assert len(newton.multigrid.levels) >= 2 and not newton.multigrid.levels[0].dense
-    rng = np.random.default_rng(0)
-    mask = _free_dofs(mech).reshape(-1, 3)
+    for cells, first in ((8, 2), (12, MG.FIRST)):  # with block-CSR levels: 2^3 and 3^3 first
+        mech, lat = _resting_cube(cells)
+        newton = _newton(mech, "multigrid")
+        newton.multigrid = MG.Multigrid(mech, first=first)
+        _setup(newton)
+        assert len(newton.multigrid.levels) >= 2 and not newton.multigrid.levels[0].dense
+        rng = np.random.default_rng(0)
+        mask = _free_dofs(mech).reshape(-1, 3)
 
-    def asym(apply):
-        worst = 0.0
-        for _ in range(3):
-            a, c = rng.standard_normal((2, mech.node_count, 3)) * mask
-            ba, bc = apply(a), apply(c)
-            assert (ba * a).sum() > 0.0
-            worst = max(worst, abs((ba * c).sum() - (a * bc).sum())
-                        / (np.linalg.norm(ba) * np.linalg.norm(c)))
-        return worst
+        def asym(apply):
+            worst = 0.0
+            for _ in range(3):
+                a, c = rng.standard_normal((2, mech.node_count, 3)) * mask
+                ba, bc = apply(a), apply(c)
+                assert (ba * a).sum() > 0.0
+                worst = max(worst, abs((ba * c).sum() - (a * bc).sum())
+                            / (np.linalg.norm(ba) * np.linalg.norm(c)))
+            return worst
 
-    assert asym(lambda v: _apply(newton, v)) <= 1e3 * EPS
-    # the same cycle without its post-smoothing (``post=False``): not symmetric
-    assert asym(lambda v: _apply(newton, v, post=False)) > 1e-3
+        assert asym(lambda v: _apply(newton, v)) <= 1e3 * EPS
+        # the same cycle without its post-smoothing (``post=False``): not symmetric
+        assert asym(lambda v: _apply(newton, v, post=False)) > 1e-6  # 10^9 x the bound
 
 
 def _equilibrium_bound(mech, kmat, tol_scale):

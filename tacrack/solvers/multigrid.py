@@ -10,8 +10,8 @@ Hierarchy (topology fixed per lattice, values rebuilt by ``setup``):
 - level 0: the lattice's nodes (3 dofs), the operator applied matrix-free from the springs
   (``_psd_row``: the current geometry, so the finest level is never stale);
 - level l >= 1: aggregates of 2 x 2 x 2 level l-1 nodes on the integer grid (3 x 3 x 3 fine
-  nodes for level 1, ``FIRST``; ``Lattice.node_grid`` divided), 6 dofs each (3 translations, 3 rotations about the
-  aggregate's centre scaled by its size): the unsmoothed tentative prolongator P whose
+  nodes for level 1, ``FIRST``; ``Lattice.node_grid`` divided), 6 dofs each (3 translations,
+  3 rotations about the aggregate's centre scaled by its size): the unsmoothed tentative prolongator P whose
   columns are the rigid motions of an aggregate restricted to it, rows of held components
   zero. Coarse operators are Galerkin, A_{l+1} = P^T A_l P, assembled in numpy: level 1 from
   the springs' 3x3 blocks (a spring is a sum of two-node PSD terms, so every level is a sum
