@@ -229,13 +229,15 @@ def test_fewer_iterations_than_block_jacobi_on_a_16_cube():
     assert per["multigrid"] < per["jacobi"] / 3.0
 
 
-def test_both_pcg_paths_give_the_same_iterates_through_breaks():
+def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch):
     """The tiny cube to 13 h (past the onset: break rounds, the hierarchy reused across them)
     with multigrid: the host loop (cg_check_every = 0) and the device-scalar loop (16) give the
     same positions, breaks and iteration counts bit for bit, the device one with few round
     trips (at most 3 per Newton step plus one per 16 CG iterations); the run breaks springs
     like block-Jacobi's (the count within a quarter: different iterates pick different first
-    breaks); and the hierarchy served many solves (under a tenth as many setups)."""
+    breaks); and the hierarchy served many solves (under a tenth as many setups). 2^3 first
+    aggregates, so that the tiny cube's cycle has a block-CSR level above the dense one."""
+    monkeypatch.setattr(MG, "FIRST", 2)
     runs = {}
     for pc, every in (("multigrid", 0), ("multigrid", 16), ("jacobi", 16)):
         cfg = with_changes(get_scene("cube", "tiny"), hours=13.0,
@@ -255,6 +257,7 @@ def test_both_pcg_paths_give_the_same_iterates_through_breaks():
     assert d.stepper.newton.host_syncs <= 3 * newton + cg / 16
     # the hierarchy was reused across the solves (drying, break rounds), not rebuilt per solve
     mg = d.stepper.newton.multigrid
+    assert len(mg.levels) == 2 and not mg.levels[0].dense
     assert mg.solves >= newton and mg.setups < mg.solves / 10
 
 

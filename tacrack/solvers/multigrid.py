@@ -470,8 +470,9 @@ class Multigrid:
 
     def __init__(self, mech, *, degree: int = DEGREE, degree_fine: int = DEGREE_FINE,
                  ratio: float = RATIO, coarsest: int = COARSEST, growth: float = GROWTH,
-                 max_age: int = MAX_AGE, first: int = FIRST):
+                 max_age: int = MAX_AGE, first: int | None = None):
         self.mech = mech
+        first = FIRST if first is None else int(first)
         self.degree, self.degree_fine, self.ratio = int(degree), int(degree_fine), float(ratio)
         m = mech.model
         lat = m.lattice
