@@ -73,6 +73,7 @@ def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
             "newton_per_relax": newton / max(1, relaxes[0]), "cg_per_newton": cg / max(1, newton),
             "breaks": len(res.broken_set()), "wall_s": wall, "cpu_s": cpu,
             "launches_per_cg": launches / max(1, cg),
+            "cycle_launches_per_cg": mgo.launches / max(1, cg) if mgo else 0.0,
             "levels": len(mgo.levels) + 1 if mgo else 1,
             "setups": mgo.setups if mgo else 0,
             "rebuilds_by_rule": mgo.rebuilds_stale if mgo else 0,
@@ -106,7 +107,7 @@ def run(*, sizes, hours, out: Path, repeat: int = 1, variants=({},)):
                       f"Newton/relax {r['newton_per_relax']:5.2f}  CG/Newton {r['cg_per_newton']:7.2f}  "
                       f"breaks {r['breaks']:4d}  wall {r['wall_s']:7.2f} s  ratio {r['wall_ratio']:5.2f}  "
                       f"cpu {r['cpu_s']:7.2f} s  ratio {r['cpu_ratio']:5.2f}  "
-                      f"launches/CG {r['launches_per_cg']:5.2f}"
+                      f"launches/CG {r['launches_per_cg']:5.2f} (PCG's {r['cycle_launches_per_cg']:4.2f})"
                       + (f"  levels {r['levels']}  setups {r['setups']} (for {r['pcg_solves']} PCG solves) "
                          f"x {r['setup_s_each']:.3f} s ({100 * r['setup_share']:.1f}% of wall)"
                          if pc == "multigrid" else ""),
