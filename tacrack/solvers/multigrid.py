@@ -11,12 +11,12 @@ Hierarchy (topology fixed per lattice, values rebuilt by ``setup``):
   (``_psd_row``: the current geometry, so the finest level is never stale);
 - level l >= 1: aggregates of 2 x 2 x 2 level l-1 nodes on the integer grid (3 x 3 x 3 fine
   nodes for level 1, ``FIRST``; ``Lattice.node_grid`` divided), 6 dofs each (3 translations,
-  3 rotations about the aggregate's centre scaled by its size): the unsmoothed tentative prolongator P whose
-  columns are the rigid motions of an aggregate restricted to it, rows of held components
-  zero. Coarse operators are Galerkin, A_{l+1} = P^T A_l P, assembled in numpy: level 1 from
-  the springs' 3x3 blocks (a spring is a sum of two-node PSD terms, so every level is a sum
-  of PSD terms touching at most two of its nodes), deeper levels from the block-CSR of the
-  one above;
+  3 rotations about the aggregate's centre scaled by its size): the unsmoothed tentative
+  prolongator P whose columns are the rigid motions of an aggregate restricted to it, rows of
+  held components zero. Coarse operators are Galerkin, A_{l+1} = P^T A_l P: level 1 from
+  the springs' 3x3 blocks (a Taichi kernel; a spring is a sum of two-node PSD terms, so every
+  level is a sum of PSD terms touching at most two of its nodes), deeper levels in numpy from
+  the block-CSR of the one above;
 - the coarsest (at most ``COARSEST`` nodes) is solved with a dense pseudo-inverse (eigh:
   rigid modes of a piece without support have no stiffness; they are left out).
 
@@ -64,9 +64,9 @@ GROWTH = 1.25
 """rebuild the hierarchy when a solve's iterations per ln(1/eta) exceed this factor times
 the first one's after the last rebuild (``Multigrid.prepare``)"""
 FIRST = 3
-"""the first coarsening's aggregates: FIRST^3 fine nodes (2 x 2 x 2 after it); 3 makes level 1
-3.4x smaller than 2 (its block-CSR passes cost about as much as a fine one) for as many CG
-iterations (docs/benchmarks.md, section 7)"""
+"""the first coarsening's aggregates: FIRST^3 fine nodes (2 x 2 x 2 after it); 3 gives level 1
+3x fewer aggregates than 2 (its block-CSR passes cost about as much as a fine one) for about
+as many CG iterations (docs/benchmarks.md, section 7)"""
 MAX_AGE = 0
 """rebuild at least every this many PCG solves (0: only by the growth rule)"""
 RATIO = 8.0
