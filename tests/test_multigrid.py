@@ -1,6 +1,9 @@
 """The multigrid preconditioner (solver.preconditioner = 'multigrid', issue 11 item 2):
 symmetric positive definite, the same solutions and equilibria as block-Jacobi, fewer
-iterations, rebuilt after breaks and freezes, the same iterates on both PCG paths."""
+iterations, the same equilibria with the hierarchy lagged through breaks and freezes or
+rebuilt, rebuilt when the rule says it is stale, the same iterates on both PCG paths."""
+import math
+
 import numpy as np
 import pytest
 import taichi as ti
@@ -50,12 +53,12 @@ def _free_dofs(mech):
     return np.stack([((fixed >> c) & 1) == 0 for c in range(3)], axis=1).ravel()
 
 
-def _apply(newton, vec):
+def _apply(newton, vec, post=True):
     """B vec with the multigrid's current setup (vec (N, 3), masked)."""
-    mech = newton.mech
     newton.cg_r.from_numpy(vec)
     newton.cg_scalars.from_numpy(np.zeros(8))
-    newton.multigrid.apply(newton.cg_r, newton.cg_z, newton.precond, newton.cg_scalars)
+    newton.multigrid.apply(newton.cg_r, newton.cg_z, newton.precond, newton.cg_scalars,
+                           post=post)
     return newton.cg_z.to_numpy()
 
 
@@ -88,8 +91,9 @@ def test_the_v_cycle_is_symmetric_positive_definite():
     rounding and positive definite on the free dofs. Rounding: every entry of B is a sum of
     products along the cycle whose terms are at most max|B| in size, through some 10^2 operations,
     each good to eps; so |B - B^T| <= 10^3 eps max|B| (a factor 10 to spare). On an 8^3 cube
-    (a block-CSR level between) (Ba).b = a.(Bb) for random a, b to the same bound relative to
-    |Ba| |b|; the same check fails for a cycle made unsymmetric (post-smoothing dropped)."""
+    with 2^3 first aggregates and a 12^3 one with the default 3^3 (block-CSR levels between)
+    (Ba).b = a.(Bb) for random a, b to the same bound relative to |Ba| |b|; the same check
+    fails for a cycle made unsymmetric (post-smoothing dropped)."""
     mech, lat = _resting_cube(4)
     newton = _newton(mech, "multigrid")
     _setup(newton)
@@ -108,35 +112,28 @@ def test_the_v_cycle_is_symmetric_positive_definite():
     w = np.linalg.eigvalsh(0.5 * (b + b.T))
     assert w.min() > 0.0 and w.min() > 1e3 * EPS * w.max()  # definite beyond rounding
 
-    mech, lat = _resting_cube(8)
-    newton = _newton(mech, "multigrid")
-    _setup(newton)
-    assert len(newton.multigrid.levels) >= 2 and not newton.multigrid.levels[0].dense
-    rng = np.random.default_rng(0)
-    mask = _free_dofs(mech).reshape(-1, 3)
+    for cells, first in ((8, 2), (12, MG.FIRST)):  # with block-CSR levels: 2^3 and 3^3 first
+        mech, lat = _resting_cube(cells)
+        newton = _newton(mech, "multigrid")
+        newton.multigrid = MG.Multigrid(mech, first=first)
+        _setup(newton)
+        assert len(newton.multigrid.levels) >= 2 and not newton.multigrid.levels[0].dense
+        rng = np.random.default_rng(0)
+        mask = _free_dofs(mech).reshape(-1, 3)
 
-    def asym(apply):
-        worst = 0.0
-        for _ in range(3):
-            a, c = rng.standard_normal((2, mech.node_count, 3)) * mask
-            ba, bc = apply(a), apply(c)
-            assert (ba * a).sum() > 0.0
-            worst = max(worst, abs((ba * c).sum() - (a * bc).sum())
-                        / (np.linalg.norm(ba) * np.linalg.norm(c)))
-        return worst
+        def asym(apply):
+            worst = 0.0
+            for _ in range(3):
+                a, c = rng.standard_normal((2, mech.node_count, 3)) * mask
+                ba, bc = apply(a), apply(c)
+                assert (ba * a).sum() > 0.0
+                worst = max(worst, abs((ba * c).sum() - (a * bc).sum())
+                            / (np.linalg.norm(ba) * np.linalg.norm(c)))
+            return worst
 
-    assert asym(lambda v: _apply(newton, v)) <= 1e3 * EPS
-    smooth = newton.multigrid._smooth
-    calls = []
-
-    def pre_only(*args, accumulate, **kw):  # the post-smoothing skipped: not symmetric
-        calls.append(accumulate)
-        if not (accumulate and len(calls) % 2 == 0 and args[1] is newton.multigrid.fine["r"]):
-            smooth(*args, accumulate=accumulate, **kw)
-
-    newton.multigrid._smooth = pre_only
-    assert asym(lambda v: _apply(newton, v)) > 1e-3
-    newton.multigrid._smooth = smooth
+        assert asym(lambda v: _apply(newton, v)) <= 1e3 * EPS
+        # the same cycle without its post-smoothing (``post=False``): not symmetric
+        assert asym(lambda v: _apply(newton, v, post=False)) > 1e-6  # 10^9 x the bound
 
 
 def _equilibrium_bound(mech, kmat, tol_scale):
@@ -150,15 +147,22 @@ def _equilibrium_bound(mech, kmat, tol_scale):
 
 def test_pcg_and_relaxation_match_block_jacobi_after_breaks_and_freezes():
     """On the 4^3 resting cube with 12 springs broken and two more nodes frozen after a first
-    relaxation (the hierarchy is rebuilt: a second setup), a relaxation with multigrid ends
-    within the bound of ``_equilibrium_bound`` of the block-Jacobi one; and one PCG solve
-    from the same state gives the block-Jacobi solution to within kappa(A) times the two
-    solutions' relative residuals (|du| / |u| <= kappa (|r1| + |r2|) / |f|, A du = r1 - r2)."""
+    relaxation, a relaxation with multigrid ends within the bound of ``_equilibrium_bound``
+    of the block-Jacobi one, both with the hierarchy rebuilt before every PCG solve
+    (``max_age = 1``) and with it lagged (never rebuilt: the coarse levels still hold the
+    broken springs and the frozen nodes' old rows; the prolongation masks the new ones);
+    and one PCG solve from the same state gives the block-Jacobi solution to within kappa(A)
+    times the two solutions' relative residuals (|du| / |u| <= kappa (|r1| + |r2|) / |f|,
+    A du = r1 - r2)."""
     results = {}
-    for pc in ("jacobi", "multigrid"):
+    for pc in ("jacobi", "lagged", "rebuilt"):
         mech, lat = _resting_cube(4)
-        newton = _newton(mech, pc)
+        newton = _newton(mech, "jacobi" if pc == "jacobi" else "multigrid")
+        if pc != "jacobi":
+            newton.multigrid.growth, newton.multigrid.max_age = (
+                (1e300, 0) if pc == "lagged" else (1.5, 1))
         newton.solve()
+        first = newton.multigrid.setups if pc != "jacobi" else 0
         alive = mech.state.spring_alive.copy()
         alive[np.arange(5, len(alive), len(alive) // 12)[:12]] = False
         mech.state.set("spring_alive", alive)
@@ -166,18 +170,27 @@ def test_pcg_and_relaxation_match_block_jacobi_after_breaks_and_freezes():
         frozen[[10, 20]] = True
         mech.state.set("node_frozen", frozen)
         mech.state.sync()
+        xf_before = mech.state.pull("x")[[10, 20]]
         r = newton.solve()
         assert r.residual <= TOL
-        if pc == "multigrid":
-            assert newton.multigrid.setups == 2
+        if pc == "lagged":
+            assert newton.multigrid.setups == 1  # built once, before the breaks
+            # the frozen nodes do not move although the hierarchy's prolongation predates them
+            assert np.array_equal(mech.state.pull("x")[[10, 20]], xf_before)
+        if pc == "rebuilt":
+            assert newton.multigrid.setups > first  # rebuilt after the breaks
         results[pc] = (mech, newton, mech.state.pull("x"))
     mech, _, xj = results["jacobi"]
-    _, _, xm = results["multigrid"]
     mech.geometry()
     _, scale = mech.forces()
     kmat = _dense_tangent(mech)
-    assert np.abs(xm - xj).max() <= _equilibrium_bound(mech, kmat, scale)
-    assert np.abs(xm - xj).max() > 0.0  # two different paths, not one solver twice
+    bound = _equilibrium_bound(mech, kmat, scale)
+    for pc in ("lagged", "rebuilt"):
+        xm = results[pc][2]
+        assert np.abs(xm - xj).max() <= bound
+        assert np.abs(xm - xj).max() > 0.0  # two different paths, not one solver twice
+    del results["lagged"]
+    results["multigrid"] = results.pop("rebuilt")
 
     # one linear solve from a disturbed state, both preconditioners, the same rhs
     sols = {}
@@ -216,12 +229,15 @@ def test_fewer_iterations_than_block_jacobi_on_a_16_cube():
     assert per["multigrid"] < per["jacobi"] / 3.0
 
 
-def test_both_pcg_paths_give_the_same_iterates_through_breaks():
-    """The tiny cube to 13 h (past the onset: break rounds, a rebuild per relaxation) with
-    multigrid: the host loop (cg_check_every = 0) and the device-scalar loop (16) give the
-    same positions, breaks and iteration counts bit for bit, the device one with at most
-    1 + 1 + ceil(i / 16) round trips per solve; and the run breaks springs like block-Jacobi's
-    (the count within a quarter: different iterates pick different first breaks)."""
+def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch):
+    """The tiny cube to 13 h (past the onset: break rounds, the hierarchy reused across them)
+    with multigrid: the host loop (cg_check_every = 0) and the device-scalar loop (16) give the
+    same positions, breaks and iteration counts bit for bit, the device one with few round
+    trips (at most 3 per Newton step plus one per 16 CG iterations); the run breaks springs
+    like block-Jacobi's (the count within a quarter: different iterates pick different first
+    breaks); and the hierarchy served many solves (under a tenth as many setups). 2^3 first
+    aggregates, so that the tiny cube's cycle has a block-CSR level above the dense one."""
+    monkeypatch.setattr(MG, "FIRST", 2)
     runs = {}
     for pc, every in (("multigrid", 0), ("multigrid", 16), ("jacobi", 16)):
         cfg = with_changes(get_scene("cube", "tiny"), hours=13.0,
@@ -239,3 +255,37 @@ def test_both_pcg_paths_give_the_same_iterates_through_breaks():
     cg = sum(f.cg_iterations for f in rd.frames)
     newton = sum(f.relax_iterations for f in rd.frames)
     assert d.stepper.newton.host_syncs <= 3 * newton + cg / 16
+    # the hierarchy was reused across the solves (drying, break rounds), not rebuilt per solve
+    mg = d.stepper.newton.multigrid
+    assert len(mg.levels) == 2 and not mg.levels[0].dense
+    assert mg.solves >= newton and mg.setups < mg.solves / 10
+
+
+def test_the_hierarchy_is_rebuilt_when_the_rule_says_it_is_stale():
+    """``Multigrid.prepare`` rebuilds exactly when its rule says: on the first solve; when the
+    last solve's iterations exceed ``growth`` x the first solve's rate after the rebuild
+    (iterations per ln(1 / eta)) plus 2; after ``max_age`` solves; never otherwise."""
+    mech, lat = _resting_cube(8)
+    newton = _newton(mech, "multigrid")
+    mg = newton.multigrid
+    mg.growth, mg.max_age = 1.5, 0
+    _setup(newton)
+    assert mg.setups == 1
+    assert not mg.prepare(0.0) and mg.setups == 1  # fresh: kept
+    eta = math.exp(-2.0)  # ln(1 / eta) = 2
+    mg.record(6, eta)  # the base rate: 3 per unit of ln(1 / eta)
+    for iters in (6, 3, 11):  # <= 1.5 x 3 x 2 + 2 = 11: kept
+        assert not mg.prepare(0.0)
+        mg.record(iters, eta)
+    assert mg.setups == 1 and mg.rebuilds_stale == 0
+    assert not mg.prepare(0.0)
+    mg.record(12, eta)  # 12 > 11: stale
+    assert mg.prepare(0.0) and mg.setups == 2 and mg.rebuilds_stale == 1
+    mg.record(12, eta)  # the new base: 6 per unit
+    assert not mg.prepare(0.0)
+    mg.record(20, eta)  # <= 1.5 x 6 x 2 + 2 = 20
+    assert not mg.prepare(0.0) and mg.setups == 2
+    mg.max_age = 4  # a hierarchy serves at most 4 solves
+    mg.record(1, eta)
+    assert not mg.prepare(0.0)  # the fourth on this one
+    assert mg.prepare(0.0) and mg.setups == 3
