@@ -168,8 +168,10 @@ class SolverConfig:
     preconditioner: str = "jacobi"
     """static and implicit: the Newton-PCG's preconditioner. 'jacobi': the inverse 3x3 diagonal
     blocks (CG iterations grow with the resolution); 'multigrid': one V-cycle of an aggregation
-    multigrid (2x2x2 aggregates, rigid-motion coarse space, Chebyshev smoothing), rebuilt at each
-    relaxation's start (tacrack.solvers.multigrid, docs/benchmarks.md, 'Multigrid')"""
+    multigrid (3x3x3 aggregates first, then 2x2x2; rigid-motion coarse space; one damped
+    block-Jacobi sweep before and after), the whole PCG iteration one kernel launch, its
+    hierarchy rebuilt only when a solve's iterations grow past the rate after the last rebuild
+    (tacrack.solvers.multigrid, docs/benchmarks.md section 7)"""
 
 
 @dataclass(frozen=True)
