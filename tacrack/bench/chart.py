@@ -17,7 +17,7 @@ A setting's error is the worst relative difference over those statistics at 17 a
 ``chart.csv`` as it finishes, and a rerun skips the settings already there, so a long
 sweep that stops loses nothing; ``--replot`` redraws chart.png and chart.md from it.
 
-    python -m tacrack.bench chart [--cells 24] [--hours 25] [--only LABEL ...] [--replot]
+    python -m tacrack.bench chart [--cells 24] [--hours 25] [--only LABEL ... [--redo]] [--replot]
 """
 from __future__ import annotations
 
@@ -186,7 +186,16 @@ def report(rows: list[dict], out: Path, stem: str):
     print(f"wrote {out / (stem + '.md')}, {out / (stem + '.png')}")
 
 
-def run(*, out: Path, cells: int = 24, hours: float = 25.0, only=None, quick: bool = False):
+def _drop(path: Path, labels):
+    """Remove these settings' rows from the CSV (so they run again)."""
+    rows = [r for r in _read(path) if r["setting"] not in labels]
+    path.unlink(missing_ok=True)
+    for r in rows:
+        _append(path, r)
+
+
+def run(*, out: Path, cells: int = 24, hours: float = 25.0, only=None, quick: bool = False,
+        redo: bool = False):
     from tacrack.scenes import get_scene, with_changes
     from tacrack.simulation import Simulation
     if quick:
@@ -194,6 +203,8 @@ def run(*, out: Path, cells: int = 24, hours: float = 25.0, only=None, quick: bo
     stem = "chart_quick" if quick else "chart"
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{stem}.csv"
+    if redo and only:
+        _drop(path, set(only))
     done = {r["setting"] for r in _read(path) if int(float(r["cells"])) == cells
             and float(r["hours"]) == hours}
     Simulation(with_changes(get_scene("cube", "tiny"), hours=12.0, frame_every_h=12.0)).run()  # warm-up
@@ -216,6 +227,8 @@ def main(argv=None):
     ap.add_argument("--cells", type=int, default=24, help="cube cells per side (default 24: the default cube)")
     ap.add_argument("--hours", type=float, default=25.0)
     ap.add_argument("--only", nargs="+", default=None, help="run only these settings (and the reference)")
+    ap.add_argument("--redo", action="store_true",
+                    help="with --only: run those settings again, replacing their rows")
     ap.add_argument("--quick", action="store_true", help="an 8^3 cube, two settings")
     ap.add_argument("--replot", action="store_true", help="redraw chart.md / chart.png from chart.csv")
     ap.add_argument("--out", type=Path, default=Path("docs/bench"))
@@ -223,4 +236,5 @@ def main(argv=None):
     if args.replot:
         stem = "chart_quick" if args.quick else "chart"
         return report(_read(args.out / f"{stem}.csv"), args.out, stem)
-    return run(out=args.out, cells=args.cells, hours=args.hours, only=args.only, quick=args.quick)
+    return run(out=args.out, cells=args.cells, hours=args.hours, only=args.only, quick=args.quick,
+               redo=args.redo)
