@@ -1,7 +1,7 @@
 """``python -m tacrack.bench``: benchmarks of the solvers (and, via ``render``, the renderer).
 
-Subcommands (``spring`` when none is given); each has ``--quick`` and ``--out``
-(default ``docs/bench/``):
+Subcommands (``spring`` when none is given); ``--help`` after one lists its options (most
+have ``--quick`` and ``--out``, default ``docs/bench/``):
 
   spring     throughput of the relaxation's inner PCG iteration vs numpy and memory bandwidth
   accuracy   accuracy-speed sweep of solver settings on the tiny cube and plate
@@ -15,7 +15,7 @@ Subcommands (``spring`` when none is given); each has ``--quick`` and ``--out``
   render     renderer frames/s (tacrack.bench.render)
   gpu        cubes 64^3 and 128^3, 25 h, on --arch cuda (prepared; tacrack.bench.gpu)
   multigrid  block-Jacobi against multigrid PCG against n (single-threaded; tacrack.bench.multigrid)
-  all        everything above except render
+  all        spring, stability, accuracy, scaling and breaks
 """
 from __future__ import annotations
 
