@@ -32,7 +32,7 @@ from tacrack.model import build_model
 from tacrack.physics import fracture, supports
 from tacrack.physics.geometry import build_body
 from tacrack.physics.surface_state import break_springs
-from tacrack.physics.topology import fragment_count, fragments, tet_pieces
+from tacrack.physics.topology import fragment_count, fragments, still_joined, tet_pieces
 from tacrack.recorder import Frame, Recorder, snapshot_dict
 from tacrack.solvers.ops import Mechanics
 from tacrack.solvers.stepper import make_stepper
@@ -93,6 +93,9 @@ class Simulation:
         self._cap_hit = False
         self._breaks_this_step = 0
         self._events_this_step = 0
+        self._pieces_checked = False
+        """whether break_springs has looked for unsupported pieces once (then only a split
+        can make new ones)"""
         self.disturbed = np.zeros(self.lattice.node_count, dtype=bool)
         """nodes whose loads changed since the last relaxation took it (the ends of springs
         broken since; a stepper may relax near them first and clears it)"""
@@ -206,8 +209,17 @@ class Simulation:
             self.moisture.update_masks()
         if self._gauge is not None:
             self._gauge.cut(np.concatenate([springs, released]))
-        loose = supports.unsupported_nodes(self.lattice, st.spring_alive, st.node_held,
-                                           self.model.node_anchor_k, st.node_frozen)
+        # after the first check every unsupported piece is frozen at once; if these breaks
+        # split no piece (each broken spring's ends still share an alive neighbour), no
+        # piece is new, so none can be unsupported
+        if self._pieces_checked and still_joined(self.model.csr, self.lattice.spring_nodes,
+                                                 st.spring_alive,
+                                                 np.concatenate([springs, released])):
+            loose = np.zeros(self.lattice.node_count, dtype=bool)
+        else:
+            self._pieces_checked = True
+            loose = supports.unsupported_nodes(self.lattice, st.spring_alive, st.node_held,
+                                               self.model.node_anchor_k, st.node_frozen)
         fell = self._drop(loose) if loose.any() and self.model.gravity > 0 else None
         if fell is not None:
             self._freeze(fell, "fell", quiet=True)  # _drop said where they came to rest

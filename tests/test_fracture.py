@@ -153,3 +153,34 @@ def test_gauge_chains_are_straight_and_cut_by_breaks():
                            **{"drying.threshold_scaling": scaling})
         runs.append(Simulation(cfg).run().broken_set())
     assert runs[0] == runs[1] and len(runs[0]) > 0
+
+
+def test_still_joined_implies_the_same_pieces():
+    """Reference: removing an edge whose ends keep another path between them splits no
+    connected component. Random removals on a small lattice: whenever ``still_joined`` says
+    the ends of every removed spring share an alive neighbour, ``fragments`` is unchanged;
+    cutting every spring of a node is a split it must not call joined."""
+    from tacrack.physics.lattice import build_box
+    from tacrack.physics.topology import fragments, still_joined
+    lat = build_box((1.5, 1.5, 1.0), 0.25, density=1.0)
+    sn, n = lat.spring_nodes, lat.node_count
+    csr = lat.node_springs_csr()
+    rng = np.random.default_rng(5)
+    alive = np.ones(lat.spring_count, dtype=bool)
+    joined_seen = split_seen = 0
+    for _ in range(300):
+        before = fragments(n, sn, alive)
+        dead = rng.choice(np.nonzero(alive)[0], size=rng.integers(1, 6), replace=False)
+        alive[dead] = False
+        after = fragments(n, sn, alive)
+        if still_joined(csr, sn, alive, dead):
+            joined_seen += 1
+            assert np.array_equal(before, after)
+        if not np.array_equal(before, after):
+            split_seen += 1
+    assert joined_seen > 10 and split_seen > 0  # both branches met
+    node = 40
+    alive = np.ones(lat.spring_count, dtype=bool)
+    own = np.nonzero((sn[:, 0] == node) | (sn[:, 1] == node))[0]
+    alive[own] = False
+    assert not still_joined(csr, sn, alive, own)

@@ -176,3 +176,19 @@ def node_depth(x_rest: np.ndarray, cell_size: float, source: np.ndarray) -> np.n
             break
         grid[core] = best
     return grid[tuple(ijk.T)]
+
+
+def still_joined(csr, spring_nodes: np.ndarray, spring_alive: np.ndarray, dead) -> bool:
+    """Whether the ends of every spring in ``dead`` (springs no longer alive) are still
+    joined by two alive springs through a common neighbour. If so, removing them split no
+    component: any path that used one of them has a detour, so ``fragments`` is what it
+    was before they went. (False does not mean a split: only that this cheap test cannot
+    tell.) ``csr``: the node -> (neighbour, spring) adjacency (offsets, neighbour, spring)."""
+    off, nbr, spr = csr
+    for s in np.asarray(dead, dtype=np.int64):
+        a, b = int(spring_nodes[s, 0]), int(spring_nodes[s, 1])
+        na = nbr[off[a]:off[a + 1]][spring_alive[spr[off[a]:off[a + 1]]]]
+        nb = nbr[off[b]:off[b + 1]][spring_alive[spr[off[b]:off[b + 1]]]]
+        if not np.intersect1d(na, nb, assume_unique=True).size:
+            return False
+    return True
