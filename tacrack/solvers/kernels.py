@@ -337,15 +337,50 @@ def tangent_apply(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_ancho
     n = x.shape[0]
     nb = (n + BLOCK - 1) // BLOCK
     for blk in range(nb):
-        acc = 0.0
-        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-            y = _tangent_row(i, p, x, node_mass, node_fixed, node_anchor_k, csr_offset,
-                             csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
-                             table_z, table_x_max, contact_k, damp)
-            acc += p[i].dot(y)
-            q[i] = y
-        partial[blk, 0] = acc
+        partial[blk, 0] = _tangent_block(blk, n, p, q, x, node_mass, node_fixed, node_anchor_k,
+                                         csr_offset, csr_neighbour, csr_spring, spring_dir,
+                                         spring_ha, spring_hb, table_z, table_x_max, contact_k,
+                                         damp)
     return _block_sum(partial, nb, 0)
+
+
+@ti.func
+def _at(v: ti.template(), packed: ti.template(), slot, j):
+    """v[j] of a vector ndarray, or v[slot, j] of a packed (slots, n) one (``packed``)."""
+    out = ti.Vector([0.0, 0.0, 0.0])
+    if ti.static(packed):
+        out = v[slot, j]
+    else:
+        out = v[j]
+    return out
+
+
+@ti.func
+def _row(i, p: ti.template(), packed: ti.template(), slot, clamp: ti.template(),
+         x: ti.template(), node_mass: ti.template(), node_fixed: ti.template(),
+         node_anchor_k: ti.template(), csr_offset: ti.template(), csr_neighbour: ti.template(),
+         csr_spring: ti.template(), spring_dir: ti.template(), spring_ha: ti.template(),
+         spring_hb: ti.template(), table_z, table_x_max, contact_k, damp):
+    """Row i of (K + damp M) p (zero for a fully held node); ``clamp``: of the PSD tangent
+    (ha clamped at 0, the block-Jacobi blocks' operator); ``packed``: p is slot ``slot`` of
+    a packed vector array (``_at``)."""
+    y = ti.Vector([0.0, 0.0, 0.0])
+    if node_fixed[i] != 7:
+        pi = _at(p, packed, slot, i)
+        for e in range(csr_offset[i], csr_offset[i + 1]):
+            s = csr_spring[e]
+            dp = pi - _at(p, packed, slot, csr_neighbour[e])
+            d = spring_dir[s]
+            ha, hb = spring_ha[s], spring_hb[s]
+            if ti.static(clamp):
+                c = ti.max(ha, 0.0)
+                hb = ha + hb - c
+                ha = c
+            y += ha * dp + (hb * d.dot(dp)) * d
+        y += _node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, node_anchor_k[i]) * pi
+        y += (damp * node_mass[i]) * pi
+        y = _mask(y, node_fixed[i])
+    return y
 
 
 @ti.func
@@ -355,18 +390,27 @@ def _tangent_row(i, p: ti.template(), x: ti.template(), node_mass: ti.template()
                  csr_spring: ti.template(), spring_dir: ti.template(), spring_ha: ti.template(),
                  spring_hb: ti.template(), table_z, table_x_max, contact_k, damp):
     """Row i of (K + damp M) p (zero for a fully held node)."""
-    y = ti.Vector([0.0, 0.0, 0.0])
-    if node_fixed[i] != 7:
-        pi = p[i]
-        for e in range(csr_offset[i], csr_offset[i + 1]):
-            s = csr_spring[e]
-            dp = pi - p[csr_neighbour[e]]
-            d = spring_dir[s]
-            y += spring_ha[s] * dp + (spring_hb[s] * d.dot(dp)) * d
-        y += _node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, node_anchor_k[i]) * pi
-        y += (damp * node_mass[i]) * pi
-        y = _mask(y, node_fixed[i])
-    return y
+    return _row(i, p, False, 0, False, x, node_mass, node_fixed, node_anchor_k, csr_offset,
+                csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb, table_z,
+                table_x_max, contact_k, damp)
+
+
+@ti.func
+def _tangent_block(blk, n, p: ti.template(), q: ti.template(), x: ti.template(),
+                   node_mass: ti.template(), node_fixed: ti.template(),
+                   node_anchor_k: ti.template(), csr_offset: ti.template(),
+                   csr_neighbour: ti.template(), csr_spring: ti.template(),
+                   spring_dir: ti.template(), spring_ha: ti.template(), spring_hb: ti.template(),
+                   table_z, table_x_max, contact_k, damp):
+    """q = (K + damp M) p over the nodes of reduction block ``blk``; returns their p . q."""
+    acc = 0.0
+    for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+        y = _tangent_row(i, p, x, node_mass, node_fixed, node_anchor_k, csr_offset,
+                         csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
+                         table_z, table_x_max, contact_k, damp)
+        acc += p[i].dot(y)
+        q[i] = y
+    return acc
 
 
 # --- PCG with its scalars on the device (no host round trip per iteration) ---------------
@@ -391,14 +435,10 @@ def _tangent_pass_dev(p: ti.template(), q: ti.template(), x: ti.template(),
     nb = (n + BLOCK - 1) // BLOCK
     for blk in range(nb):
         if scal[CG_STATE] == 0.0:
-            acc = 0.0
-            for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-                y = _tangent_row(i, p, x, node_mass, node_fixed, node_anchor_k, csr_offset,
-                                 csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
-                                 table_z, table_x_max, contact_k, damp)
-                acc += p[i].dot(y)
-                q[i] = y
-            partial[blk, 0] = acc
+            partial[blk, 0] = _tangent_block(blk, n, p, q, x, node_mass, node_fixed,
+                                             node_anchor_k, csr_offset, csr_neighbour,
+                                             csr_spring, spring_dir, spring_ha, spring_hb,
+                                             table_z, table_x_max, contact_k, damp)
     if scal[CG_STATE] == 0.0:
         scal[CG_PQ] = _block_sum(partial, nb, 0)
         if scal[CG_PQ] <= 0.0:  # zero stiffness (a loose node) or negative curvature

@@ -82,22 +82,11 @@ def _psd_row(i, p: ti.template(), x: ti.template(), node_mass: ti.template(),
              csr_neighbour: ti.template(), csr_spring: ti.template(), spring_dir: ti.template(),
              spring_ha: ti.template(), spring_hb: ti.template(), table_z, table_x_max,
              contact_k, damp):
-    """Row i of (K_psd + damp M) p: ``kernels._tangent_row`` with ha clamped at 0 (the
-    block-Jacobi blocks' operator)."""
-    y = ti.Vector([0.0, 0.0, 0.0])
-    if node_fixed[i] != 7:
-        pi = p[i]
-        for e in range(csr_offset[i], csr_offset[i + 1]):
-            s = csr_spring[e]
-            dp = pi - p[csr_neighbour[e]]
-            d = spring_dir[s]
-            ha = ti.max(spring_ha[s], 0.0)
-            hb = spring_ha[s] + spring_hb[s] - ha
-            y += ha * dp + (hb * d.dot(dp)) * d
-        y += K._node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, anchor_k[i]) * pi
-        y += (damp * node_mass[i]) * pi
-        y = K._mask(y, node_fixed[i])
-    return y
+    """Row i of (K_psd + damp M) p: ``kernels._row`` with ha clamped at 0 (the block-Jacobi
+    blocks' operator)."""
+    return K._row(i, p, False, 0, True, x, node_mass, node_fixed, anchor_k, csr_offset,
+                  csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb, table_z,
+                  table_x_max, contact_k, damp)
 
 
 @ti.func
@@ -107,20 +96,22 @@ def _psd_row_w(i, w: ti.template(), k: ti.template(), x: ti.template(),
                csr_spring: ti.template(), spring_dir: ti.template(), spring_ha: ti.template(),
                spring_hb: ti.template(), table_z, table_x_max, contact_k, damp):
     """``_psd_row`` of the vector w[k, :] (the fine level's packed scratch)."""
-    y = ti.Vector([0.0, 0.0, 0.0])
-    if node_fixed[i] != 7:
-        pi = w[k, i]
-        for e in range(csr_offset[i], csr_offset[i + 1]):
-            s = csr_spring[e]
-            dp = pi - w[k, csr_neighbour[e]]
-            d = spring_dir[s]
-            ha = ti.max(spring_ha[s], 0.0)
-            hb = spring_ha[s] + spring_hb[s] - ha
-            y += ha * dp + (hb * d.dot(dp)) * d
-        y += K._node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, anchor_k[i]) * pi
-        y += (damp * node_mass[i]) * pi
-        y = K._mask(y, node_fixed[i])
-    return y
+    return K._row(i, w, True, k, True, x, node_mass, node_fixed, anchor_k, csr_offset,
+                  csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb, table_z,
+                  table_x_max, contact_k, damp)
+
+
+@ti.func
+def _cheb_step(g, k: ti.template(), a: ti.template(), b: ti.template(), ro: ti.template(),
+               col: ti.template(), sym: ti.template(), val: ti.template(), cw: ti.template(),
+               dinv: ti.template()):
+    """Chebyshev step k on coarse row g: r -= A d_k; d_{k+1} = a d_k + b D^-1 r (the two
+    direction slots alternate); returns d_{k+1}."""
+    rg = cw[_R, g] - _bsr_row(g, ro, col, sym, val, cw, _D + k % 2)
+    cw[_R, g] = rg
+    d = a * cw[_D + k % 2, g] + b * (dinv[g] @ rg)
+    cw[_D + (k + 1) % 2, g] = d
+    return d
 
 
 @ti.func
@@ -197,20 +188,9 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
         n = x.shape[0]
         nb = (n + BLOCK - 1) // BLOCK
         if ti.static(iterate):  # q = A p (the exact tangent), p.q, the curvature test
-            for blk in range(nb):
-                if scal[_STATE] == 0.0:
-                    acc = 0.0
-                    for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-                        y = K._tangent_row(i, p, x, node_mass, node_fixed, anchor_k, csr_offset,
-                                           csr_neighbour, csr_spring, spring_dir, spring_ha,
-                                           spring_hb, table_z, table_x_max, contact_k, damp)
-                        acc += p[i].dot(y)
-                        q[i] = y
-                    partial[blk, 0] = acc
-            if scal[_STATE] == 0.0:
-                scal[K.CG_PQ] = K._block_sum(partial, nb, 0)
-                if scal[K.CG_PQ] <= 0.0:
-                    scal[_STATE] = 2.0 if scal[K.CG_PQ] == 0.0 else 3.0
+            K._tangent_pass_dev(p, q, x, node_mass, node_fixed, anchor_k, csr_offset,
+                                csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
+                                partial, scal, table_z, table_x_max, contact_k, damp)
         # fine level, pre-smoothing: the first Chebyshev step (with the CG update)
         for i in r:
             if scal[_STATE] == 0.0:
@@ -258,11 +238,8 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                 for k in ti.static(range(degree - 1)):
                     for g in range(meta[lv], meta[lv + 1]):
                         if scal[_STATE] == 0.0:
-                            rg = cw[_R, g] - _bsr_row(g, ro, col, sym, val, cw, _D + k % 2)
-                            cw[_R, g] = rg
-                            d = stc[k][0] * cw[_D + k % 2, g] + stc[k][1] * (dinv[g] @ rg)
-                            cw[_D + (k + 1) % 2, g] = d
-                            cw[_X, g] += d
+                            cw[_X, g] += _cheb_step(g, k, stc[k][0], stc[k][1], ro, col, sym,
+                                                    val, cw, dinv)
                 for a in range(meta[lv + 1], meta[lv + 2]):
                     if scal[_STATE] == 0.0:
                         y = ti.Vector.zero(ti.f64, 6)
@@ -298,10 +275,8 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                     for k in ti.static(range(degree - 1)):
                         for g in range(meta[lv], meta[lv + 1]):
                             if scal[_STATE] == 0.0:
-                                rg = cw[_R, g] - _bsr_row(g, ro, col, sym, val, cw, _D + k % 2)
-                                cw[_R, g] = rg
-                                d = stc[k][0] * cw[_D + k % 2, g] + stc[k][1] * (dinv[g] @ rg)
-                                cw[_D + (k + 1) % 2, g] = d
+                                d = _cheb_step(g, k, stc[k][0], stc[k][1], ro, col, sym, val,
+                                               cw, dinv)
                                 if ti.static(k == 0):
                                     cw[_X, g] += cw[_D, g]
                                 cw[_X, g] += d
