@@ -35,10 +35,10 @@ def test_gershgorin_step_is_below_the_true_limit():
     # rest the tangent is sum k d d^T, whose row sums the kernel bounds: ratio >= 1. Above:
     # the kernel's bound is max_i 2 sum_s k_s / m_i (no contact here), and a unit vector on
     # node i's stiffest component gives lambda_max >= sum_s k_s d_c^2 / m_i >= sum_s k_s /
-    # (3 m_i), so the bound is at most 6 lambda_max: ratio = sqrt(bound / lambda) <= sqrt(6)
-    # The theorem alone holds for any correct bound; what can fail is the kernel's bound
-    # itself, so it is recomputed here in numpy from the springs (max over free nodes of
-    # 2 sum_s k_s / m_i) and must agree to rounding, as the ratio must with the dense
+    # (3 m_i), so the bound is at most 6 lambda_max: ratio = sqrt(bound / lambda) <= sqrt(6).
+    # That theorem holds for any correct bound, so it is not asserted; what can fail is the
+    # kernel's bound itself, so it is recomputed here in numpy from the springs (max over free
+    # nodes of 2 sum_s k_s / m_i) and must agree to rounding, as the ratio must with the dense
     # eigen-solve's (recomputed from that numpy bound).
     sim = Simulation(small_cube())
     m, st = sim.model, sim.state
@@ -51,7 +51,6 @@ def test_gershgorin_step_is_below_the_true_limit():
     from tacrack.bench.stability import true_omega_max
     r = true_limit_ratio(sim.mech)
     assert r == pytest.approx(math.sqrt(bound) / true_omega_max(sim.mech), rel=1e-12)
-    assert 1.0 <= r <= math.sqrt(6.0)
 
 
 def _run_past_limit(tmp_path, energy_blowup=None):

@@ -179,7 +179,8 @@ def test_cli_lines_quiet_verbose_and_run_log(tmp_path):
     assert sum(l.startswith("# ") for l in log) == 2 and sum("max stretch" in l for l in log) == 4
 
 
-@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+@pytest.mark.skipif(not hasattr(os, "openpty"),
+                    reason="needs a pseudo-terminal (os.openpty is POSIX-only; the Linux CI has it, so this runs there)")
 def test_cli_draws_a_bar_on_a_terminal(tmp_path):
     master, slave = os.openpty()
     env = dict(os.environ, TERM="xterm", COLUMNS="120")
