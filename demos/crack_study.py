@@ -32,30 +32,24 @@ coarsest lattice's cell: a band of parallel cuts narrower than it is one crack)"
 def stats(folder) -> dict:
     """{time_h: face statistics} of a run folder's snapshots (top face, mean of the sides,
     deepest crack below the drying faces)."""
-    from tacrack.analysis import deepest_crack, face_stats, open_fraction
+    from tacrack.analysis import box_face_stats, deepest_crack, face_stats, open_fraction
     from tacrack.recorder import read_frame
     lat = np.load(Path(folder) / "lattice.npz")
     xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
     lo, hi = xr.min(0), xr.max(0)
+    rest0 = np.linalg.norm(xr[sn[:, 1]] - xr[sn[:, 0]], axis=1)
+    faces = [(2, hi[2])] + [(ax, v) for ax in (0, 1) for v in (lo[ax], hi[ax])]
     out = {}
     for p in sorted(glob.glob(str(Path(folder) / "snapshots" / "*.npz"))):
         z = read_frame(p)
         t = float(z["time_h"])
         broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
-        top = face_stats(xr, sn, broken, h, 2, hi[2])
         merged = face_stats(xr, sn, broken, h, 2, hi[2], merge_cm=MERGE_CM)
-        rest0 = np.linalg.norm(xr[sn[:, 1]] - xr[sn[:, 0]], axis=1)
         natural = rest0 * (z["spring_ratio_a"] if "spring_ratio_a" in z else 1.0)
         opened = open_fraction(xr, np.asarray(z["node_position"], dtype=np.float64), sn, broken,
                                natural, h, 2, hi[2])
-        sides = [face_stats(xr, sn, broken, h, ax, v) for ax in (0, 1) for v in (lo[ax], hi[ax])]
-        finite = [s.spacing_cm for s in sides if np.isfinite(s.spacing_cm)]
-        faces = [(2, hi[2])] + [(ax, v) for ax in (0, 1) for v in (lo[ax], hi[ax])]
-        out[t] = dict(broken=int(broken.sum()), top_frac=top.cracked_fraction,
-                      top_spacing=top.spacing_cm, top_spacing_merged=merged.spacing_cm,
-                      top_open=opened,
-                      side_frac=float(np.mean([s.cracked_fraction for s in sides])),
-                      side_spacing=float(np.mean(finite)) if finite else float("inf"),
+        out[t] = dict(broken=int(broken.sum()), **box_face_stats(xr, sn, broken, h),
+                      top_spacing_merged=merged.spacing_cm, top_open=opened,
                       deepest=deepest_crack(xr, sn, broken, faces))
     return out
 

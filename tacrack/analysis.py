@@ -173,6 +173,21 @@ def face_stats(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
     return FaceStats(frac, length / crossings if crossings else math.inf, crossings)
 
 
+def box_face_stats(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
+                   cell_size: float) -> dict:
+    """The crack statistics of a box body's top face (z = max) and of the mean of its four
+    sides: cracked fraction and spacing (``face_stats``; sides without a crack left out of
+    the mean spacing, inf when none has one)."""
+    lo, hi = x_rest.min(0), x_rest.max(0)
+    top = face_stats(x_rest, spring_nodes, broken, cell_size, 2, hi[2])
+    sides = [face_stats(x_rest, spring_nodes, broken, cell_size, ax, v)
+             for ax in (0, 1) for v in (lo[ax], hi[ax])]
+    finite = [f.spacing_cm for f in sides if math.isfinite(f.spacing_cm)]
+    return {"top_frac": top.cracked_fraction, "top_spacing": top.spacing_cm,
+            "side_frac": float(np.mean([f.cracked_fraction for f in sides])),
+            "side_spacing": float(np.mean(finite)) if finite else math.inf}
+
+
 def open_fraction(x_rest: np.ndarray, x: np.ndarray, spring_nodes: np.ndarray,
                   broken: np.ndarray, natural: np.ndarray, cell_size: float, axis: int,
                   value: float) -> float:

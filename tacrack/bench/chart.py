@@ -55,23 +55,16 @@ FIELDS = ["setting", "changes", "cells", "hours", "wall_s", "first_break_h", "ne
 
 def statistics(lattice, breaks, hours_at) -> dict:
     """Face statistics of the broken set at each hour (from the run's break events)."""
-    from tacrack.analysis import face_stats
+    from tacrack.analysis import box_face_stats
     xr, sn, h = lattice.node_position, lattice.spring_nodes, lattice.cell_size
-    lo, hi = xr.min(0), xr.max(0)
     out = {}
     for t in hours_at:
         broken = np.zeros(len(sn), dtype=bool)
         for ev in breaks:
             if ev.time_h <= t + 1e-9:
                 broken[ev.springs] = True
-        top = face_stats(xr, sn, broken, h, 2, hi[2])
-        sides = [face_stats(xr, sn, broken, h, ax, v) for ax in (0, 1) for v in (lo[ax], hi[ax])]
-        finite = [s.spacing_cm for s in sides if math.isfinite(s.spacing_cm)]
-        out.update({f"broken_{int(t)}": int(broken.sum()),
-                    f"top_frac_{int(t)}": top.cracked_fraction,
-                    f"top_spacing_{int(t)}": top.spacing_cm,
-                    f"side_frac_{int(t)}": float(np.mean([s.cracked_fraction for s in sides])),
-                    f"side_spacing_{int(t)}": float(np.mean(finite)) if finite else math.inf})
+        out[f"broken_{int(t)}"] = int(broken.sum())
+        out.update({f"{k}_{int(t)}": v for k, v in box_face_stats(xr, sn, broken, h).items()})
     return out
 
 
