@@ -93,8 +93,3 @@ class SofteningTeeth:
             st.spring_tooth[springs[~last]] += 1
             st.changed("spring_tooth")
         return springs[last]
-
-    def softened(self) -> int:
-        """Springs softened and not broken."""
-        st = self.state
-        return int(((st.spring_tooth > 0) & st.spring_alive).sum())

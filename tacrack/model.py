@@ -72,8 +72,6 @@ class Model:
     strain C(A) - 1 (``fracture.teeth_tables``; [1] for the brittle spring)"""
     tooth_stiffness: np.ndarray
     """s_i: each tooth's stiffness over the intact spring's ([1] for the brittle spring)"""
-    ductility: float
-    """g = eps_f / eps_c of the cohesive spring (1: brittle, the paper's)"""
     csr: tuple
     """node -> (neighbour, spring) gather adjacency (offsets, neighbour, spring)"""
     dev: SimpleNamespace
@@ -99,18 +97,16 @@ def threshold_gain(config: SceneConfig, h: float) -> float:
     return 1.0
 
 
-def softening(config: SceneConfig, h: float) -> tuple[float, np.ndarray, np.ndarray]:
-    """(ductility g, tooth strains, tooth stiffnesses) of the springs: brittle (1, [1], [1])
+def softening(config: SceneConfig, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """(tooth strains, tooth stiffnesses) of the springs: brittle ([1], [1])
     unless ``drying.threshold_scaling = 'cohesive'``, whose springs soften in
     ``drying.softening_teeth`` teeth with the ductility that keeps the energy per crack
     area of the paper's cell (``fracture.crack_band_ductility``)."""
     from tacrack.physics.fracture import crack_band_ductility, teeth_tables
     if config.drying.threshold_scaling != "cohesive":
-        return 1.0, np.ones(1), np.ones(1)
+        return np.ones(1), np.ones(1)
     n = config.drying.softening_teeth
-    g = crack_band_ductility(h, config.clay.stiffness_reference_cell, n)
-    rho, s = teeth_tables(g, n)
-    return g, rho, s
+    return teeth_tables(crack_band_ductility(h, config.clay.stiffness_reference_cell, n), n)
 
 
 def build_model(lattice: Lattice, config: SceneConfig) -> Model:
@@ -144,7 +140,7 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
         spread = threshold_spread(len(sn), config.drying.threshold_spread, config.seed)
     off, nbr, spr = lattice.node_springs_csr()
     dries = face_dries(lattice, x0, config, table_x_max)
-    ductility, tooth_strain, tooth_stiffness = softening(config, h)
+    tooth_strain, tooth_stiffness = softening(config, h)
     outer = lattice.boundary_faces()
     skin = np.zeros(len(x0), dtype=bool)
     skin[lattice.face_nodes[outer[dries[outer]]].ravel()] = True
@@ -174,4 +170,4 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
         node_anchor_cap=anchor_cap, held0=held,
         spring_breakable=breakable, spring_spread=spread, spring_weight=weight,
         face_dries=dries, node_depth=node_depth(x0, h, skin), tooth_strain=tooth_strain,
-        tooth_stiffness=tooth_stiffness, ductility=ductility, csr=(off, nbr, spr), dev=dev)
+        tooth_stiffness=tooth_stiffness, csr=(off, nbr, spr), dev=dev)
