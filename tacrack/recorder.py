@@ -39,6 +39,7 @@ import json
 import math
 import os
 import re
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -145,8 +146,23 @@ def run_file(folder, name: str, error=ValueError, missing: str = "") -> Path:
     return path
 
 
+NPZ_LEVEL = 1
+"""zlib level of the .npz files: level 1 writes a full frame in a third of the time of
+numpy's ``savez_compressed`` (level 6; 0.11 against 0.29 s for a 32-cube frame), about 10 %
+larger; ``np.load`` reads either"""
+
+
+def _write_npz(fh, arrays: dict):
+    """``np.savez_compressed(fh, **arrays)`` at zlib level ``NPZ_LEVEL``."""
+    with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED,
+                         compresslevel=NPZ_LEVEL) as zf:
+        for name, value in arrays.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+
+
 def _save_npz(path: Path, arrays: dict) -> Path:
-    return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
+    return atomic_write(path, lambda fh: _write_npz(fh, arrays))
 
 
 # --- film frames and checkpoints ------------------------------------------------------------

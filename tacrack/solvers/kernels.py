@@ -533,6 +533,14 @@ def cg_update(alpha: ti.f64, rz_old: ti.f64, u: nd, p: nd, r: nd, q: nd, precond
 
 
 @ti.kernel
+def zero_vec(a: nd):
+    """a = 0 (``Ndarray.fill`` on a vector ndarray compiles a new kernel at every call in
+    Taichi 1.7: one per PCG solve, 7 s of a 32-cube run)."""
+    for i in a:
+        a[i] = ti.Vector([0.0, 0.0, 0.0])
+
+
+@ti.kernel
 def axpy_to(out: nd, x: nd, alpha: ti.f64, u: nd):
     """out = x + alpha u."""
     for i in x:

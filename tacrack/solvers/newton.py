@@ -267,7 +267,7 @@ class NewtonPCG:
         mech, scal, mg = self.mech, self.cg_scalars, self.multigrid
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
         r.copy_from(rhs)
-        u.fill(0.0)
+        K.zero_vec(u)
         init = np.zeros(8)
         scal.from_numpy(init)  # running: the cycle's kernels act
         mg.apply(r, z, self.precond, scal)
