@@ -172,6 +172,12 @@ class SolverConfig:
     block-Jacobi sweep before and after), the whole PCG iteration one kernel launch, its
     hierarchy rebuilt only when a solve's iterations grow past the rate after the last rebuild
     (tacrack.solvers.multigrid, docs/benchmarks.md section 7)"""
+    tangent_precision: str = "f64"
+    """storage of what the tangent product streams: each spring's direction and tangent
+    coefficients and the block-Jacobi blocks. 'f32' halves those bytes; every sum, the
+    forces' tensions, the energy and the CG vectors stay f64 (the directions the forces use
+    are then rounded to f32: a relative force error of about 1e-7, far below the Newton
+    tolerance). Off by default (docs/benchmarks.md, 'f32 storage')"""
 
 
 @dataclass(frozen=True)
@@ -338,6 +344,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "adaptive_step": "bool",
         "local_relax": "bool",
         "preconditioner": "jacobi | multigrid",
+        "tangent_precision": "f64 | f32",
     },
     "geometry": {
         "kind": "box | voxels | cylinder | bowl | brick_with_hole | l_shape | mesh",

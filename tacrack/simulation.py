@@ -76,7 +76,8 @@ class Simulation:
         self.lattice, self.config = build_body(self.config, out_dir)  # the scene as run: a file's body, its size
         self.model = build_model(self.lattice, self.config)
         self.state = new_state(self.model)
-        self.mech = Mechanics(self.model, self.state)
+        self.mech = Mechanics(self.model, self.state,
+                              precision=self.config.solver.tangent_precision)
         self.moisture = (MoistureDrying(self.model, self.state)
                          if self.config.drying.model == "diffusion" else None)
         self._gauge = (GaugeThresholds(self.model, self.state)

@@ -24,6 +24,14 @@ def test_spring_iteration_matches_numpy_and_writes_csv(tmp_path):
         assert 0 < row["bandwidth_fraction"]
         # the compulsory traffic is ~125-140 bytes per spring (see spring.iteration_bytes)
         assert 100 < row["bytes_per_spring"] < 200
+        # f32 storage (solver.tangent_precision): the same iteration to f32 rounding
+        # (values rounded by 2^-24 ~ 6e-8, amplified over three CG steps; the variant's
+        # bound), from 5 x 4 fewer bytes per spring and 9 x 4 fewer per node
+        assert row["f32_agreement_rel"] < 1e-5
+        assert row["f32_agreement_rel"] > 0.0  # rounded: the storage really is f32
+        nodes_per_spring = row["nodes"] / row["springs"]
+        assert abs(row["bytes_per_spring"] - row["f32_bytes_per_spring"]
+                   - (20 + 36 * nodes_per_spring)) < 1e-9
     assert out["bandwidth"]["taichi_check"] == 0.0
     rows = list(csv.DictReader(open(tmp_path / "spring_quick.csv")))
     assert [int(r["n"]) for r in rows] == [4, 6]

@@ -47,6 +47,8 @@ SETTINGS = [
     ("local r2 tol 1e-6", {"solver.tolerance": 1e-6}),
     ("local relaxation", {"solver.local_relax": True}),
     ("multigrid", {"solver.preconditioner": "multigrid"}),
+    ("f32 storage", {"solver.tangent_precision": "f32"}),
+    ("multigrid f32", {"solver.preconditioner": "multigrid", "solver.tangent_precision": "f32"}),
 ]
 
 FIELDS = ["setting", "changes", "cells", "hours", "wall_s", "first_break_h", "newton", "cg"] + [

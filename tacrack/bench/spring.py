@@ -73,10 +73,12 @@ def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
 
 
 # --- the lattice under test ----------------------------------------------------------
-def build_model(n: int, *, seed: int = 0):
+def build_model(n: int, *, seed: int = 0, precision: str = "f64"):
     """The n^3-cube scene's arrays with realistic tangent data (see module docstring), as
     one flat namespace: the kernel arguments of the model, the state, the mechanics
-    workspace and the Newton-PCG scratch, by the names the kernels give them."""
+    workspace and the Newton-PCG scratch, by the names the kernels give them
+    (``precision``: ``solver.tangent_precision``, the storage of directions, tangent
+    coefficients and preconditioner blocks)."""
     from types import SimpleNamespace
 
     from tacrack.model import build_model as build
@@ -90,7 +92,7 @@ def build_model(n: int, *, seed: int = 0):
     lat = build_box(cfg.size, cfg.cell_size, density=cfg.clay.density)
     model = build(lat, cfg)
     state = new_state(model)
-    mech = Mechanics(model, state)
+    mech = Mechanics(model, state, precision=precision)
     newton = NewtonPCG(mech, NewtonSettings.from_config(cfg.solver))
     rng = np.random.default_rng(seed)
     x0 = model.x_rest
@@ -112,7 +114,7 @@ def build_model(n: int, *, seed: int = 0):
         csr_spring=d.csr_spring, spring_dir=mech.spring_dir, spring_ha=mech.spring_ha,
         spring_hb=mech.spring_hb, partial=mech.partial, table_args=mech.table_args,
         precond=newton.precond, cg_u=newton.cg_u, cg_r=newton.cg_r, cg_z=newton.cg_z,
-        cg_p=newton.cg_p, cg_q=newton.cg_q)
+        cg_p=newton.cg_p, cg_q=newton.cg_q, precision=precision)
 
 
 @ti.kernel
@@ -211,11 +213,12 @@ def iteration_bytes(model) -> dict:
     n, s = model.node_count, model.spring_count
     e = 2 * s
     v = 24  # one f64 3-vector
+    w = 4 if getattr(model, "precision", "f64") == "f32" else 8  # tangent storage's word
     tangent = (v * n + v * n  # p read, q written
                + v * n + 8 * n + 4 * n + 8 * n  # x, node_mass, node_fixed, node_anchor_k
                + 4 * (n + 1) + 4 * e + 4 * e  # csr_offset, csr_neighbour, csr_spring
-               + (v + 8 + 8) * s)  # spring_dir, spring_ha, spring_hb
-    step = 2 * v * n + v * n + 2 * v * n + v * n + 72 * n + v * n  # u rw, p, r rw, q, P, z w
+               + 5 * w * s)  # spring_dir, spring_ha, spring_hb
+    step = 2 * v * n + v * n + 2 * v * n + v * n + 9 * w * n + v * n  # u rw, p, r rw, q, P, z w
     direction = v * n + 2 * v * n  # z, p rw
     return {"tangent": tangent, "cg_step": step, "cg_direction": direction,
             "total": tangent + step + direction}
@@ -366,6 +369,29 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
     t_f, _ = _timed(fused, rz_f, 5, min_seconds, restart=lambda: taichi_start(model, r0))
     row["fused_Msprings_per_s"] = ns / t_f / 1e6
     row["tangent_GBps"] = nbytes["tangent"] / t_tan / 1e9
+    # the same fused iteration with f32 storage (solver.tangent_precision = 'f32')
+    m32 = build_model(n, precision="f32")
+    rz_32 = taichi_start(m32, r0)
+    for _ in range(check_iters):
+        rz_32 = taichi_iteration(m32, rz_32)
+    row["f32_agreement_rel"] = float(np.max(np.abs(m32.cg_u.to_numpy() - u_check))
+                                     / np.max(np.abs(u_check)))
+
+    def fused32(v):
+        pq = K.tangent_apply(m32.cg_p, m32.cg_q, m32.x, m32.node_mass, m32.node_fixed,
+                             m32.node_anchor_k, m32.csr_offset, m32.csr_neighbour, m32.csr_spring,
+                             m32.spring_dir, m32.spring_ha, m32.spring_hb, m32.partial,
+                             *m32.table_args(), 0.0)
+        return K.cg_update(float(v) / float(pq), v, m32.cg_u, m32.cg_p, m32.cg_r, m32.cg_q,
+                           m32.precond, m32.cg_z, m32.partial)
+    t_32, _ = _timed(fused32, taichi_start(m32, r0), 5, min_seconds,
+                     restart=lambda: taichi_start(m32, r0))
+    b32 = iteration_bytes(m32)["total"]
+    row["f32_Msprings_per_s"] = ns / t_32 / 1e6
+    row["f32_bytes_per_spring"] = b32 / ns
+    row["f32_floor_Msprings_per_s"] = ns / (b32 / (bandwidth_GBps * 1e9)) / 1e6
+    row["f32_bandwidth_fraction"] = b32 / (bandwidth_GBps * 1e9) / t_32
+    row["fused_bandwidth_fraction"] = floor / t_f
     if variant:
         var = VariantF32(model)
         rz_v = taichi_start(model, r0)
@@ -386,7 +412,9 @@ COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "fused_Msprings_per
            "speedup_vs_numpy", "agreement_rel", "bytes_per_spring", "floor_Msprings_per_s",
            "bandwidth_fraction", "tangent_share", "tangent_GBps", "variant_Msprings_per_s",
            "variant_bandwidth_fraction", "variant_agreement_rel", "taichi_s_per_iter",
-           "numpy_s_per_iter", "floor_s_per_iter", "bytes_per_iter", "variant_bytes_per_iter"]
+           "numpy_s_per_iter", "floor_s_per_iter", "bytes_per_iter", "variant_bytes_per_iter",
+           "fused_bandwidth_fraction", "f32_Msprings_per_s", "f32_bytes_per_spring",
+           "f32_floor_Msprings_per_s", "f32_bandwidth_fraction", "f32_agreement_rel"]
 
 
 def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
@@ -417,6 +445,17 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
               f"{r.get('fused_Msprings_per_s', float('nan')):>9.1f}")
     print("(ratio = Taichi / numpy; of floor = (bytes / B) / measured time; tangent = "
           "tangent_apply's share of the iteration)")
+    print()
+    print("the solver's fused iteration (tangent_apply + cg_update), f64 and f32 storage "
+          "(solver.tangent_precision)")
+    print(f"{'n':>4} {'f64 M/s':>8} {'of floor':>8} {'f32 M/s':>8} {'B/spring':>8} "
+          f"{'floor M/s':>9} {'of floor':>8} {'f32/f64':>7} {'f32 agree':>9}")
+    for r in rows:
+        print(f"{r['n']:>4} {r['fused_Msprings_per_s']:>8.1f} {r['fused_bandwidth_fraction']:>8.2f} "
+              f"{r['f32_Msprings_per_s']:>8.1f} {r['f32_bytes_per_spring']:>8.1f} "
+              f"{r['f32_floor_Msprings_per_s']:>9.1f} {r['f32_bandwidth_fraction']:>8.2f} "
+              f"{r['f32_Msprings_per_s'] / r['fused_Msprings_per_s']:>7.2f} "
+              f"{r['f32_agreement_rel']:>9.1e}")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         name = "spring_quick.csv" if quick else "spring.csv"

@@ -27,6 +27,14 @@ vec3 = ti.types.vector(3, ti.f64)
 mat3 = ti.types.matrix(3, 3, ti.f64)
 
 
+def _dtype(arr):
+    """(scalar dtype of a kernel's ndarray argument,), read at compile time as
+    ``ti.static(_dtype(a))[0]``: stores into an f32 array (``solver.tangent_precision``)
+    cast explicitly, without Taichi's precision warning."""
+    t = arr.get_type().element_type
+    return (t.element_type() if hasattr(t, "element_type") else t,)
+
+
 @ti.func
 def _shrink_ratio(age, a3, a2, a1, limit, t_limit):
     a = 1.0
@@ -111,14 +119,14 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
                 k *= tooth_stiffness[t]
                 threshold = 1.0 + (threshold - 1.0) * tooth_strain[t]
             stretch = length - spring_rest[s]
-            spring_dir[s] = d
+            spring_dir[s] = ti.cast(d, ti.static(_dtype(spring_dir))[0])
             spring_tension[s] = k * stretch
             spring_energy[s] = 0.5 * k * stretch * stretch
             ha = k * (1.0 - spring_rest[s] / ti.max(length, 1e-300))
             if clamp != 0:
                 ha = ti.max(0.0, ha)
-            spring_ha[s] = ha
-            spring_hb[s] = k - ha
+            spring_ha[s] = ti.cast(ha, ti.static(_dtype(spring_ha))[0])
+            spring_hb[s] = ti.cast(k - ha, ti.static(_dtype(spring_hb))[0])
             # stretch over the natural (dried) length L0 A, over the threshold; springs that
             # cannot break (both ends held) report 0
             if use_gauge != 0:
@@ -129,11 +137,11 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
                 spring_ratio[s] = (length / (spring_rest0[s] * spring_ratio_a[s]) / threshold
                                    * spring_breakable[s])
         else:
-            spring_dir[s] = ti.Vector([0.0, 0.0, 0.0])
+            spring_dir[s] = ti.cast(ti.Vector([0.0, 0.0, 0.0]), ti.static(_dtype(spring_dir))[0])
             spring_tension[s] = 0.0
             spring_energy[s] = 0.0
-            spring_ha[s] = 0.0
-            spring_hb[s] = 0.0
+            spring_ha[s] = ti.cast(0.0, ti.static(_dtype(spring_ha))[0])
+            spring_hb[s] = ti.cast(0.0, ti.static(_dtype(spring_hb))[0])
             spring_ratio[s] = 0.0
 
 
@@ -200,7 +208,7 @@ def node_force(x: nd, x_anchor: nd, anchor_cap: nd, anchor_k_eff: nd, node_mass:
                     sign = 1.0
                     if spring_nodes[s, 0] != i:
                         sign = -1.0
-                    f += (sign * t) * spring_dir[s]
+                    f += (sign * t) * ti.cast(spring_dir[s], ti.f64)
                     scale += ti.abs(t)
                 f[2] -= node_mass[i] * gravity
                 pen = _contact(x[i][2], x[i][0], table_z, table_x_max)
@@ -296,11 +304,12 @@ def block_jacobi(x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd, csr_of
         if fx != 7:
             for e in range(csr_offset[i], csr_offset[i + 1]):
                 s = csr_spring[e]
-                d = spring_dir[s]
+                d = ti.cast(spring_dir[s], ti.f64)
                 # PSD part only (transverse stiffness clamped at 0): the preconditioner
                 # must stay positive definite even where the exact tangent is not
-                ha = ti.max(spring_ha[s], 0.0)
-                hb = spring_ha[s] + spring_hb[s] - ha
+                ha0, hb0 = ti.cast(spring_ha[s], ti.f64), ti.cast(spring_hb[s], ti.f64)
+                ha = ti.max(ha0, 0.0)
+                hb = ha0 + hb0 - ha
                 m += ha * ti.Matrix.identity(ti.f64, 3) + hb * d.outer_product(d)
             dg = _node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, node_anchor_k[i])
             for c in ti.static(range(3)):
@@ -324,7 +333,7 @@ def block_jacobi(x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd, csr_of
                         m[c, c] = 0.0
             else:
                 m = ti.Matrix.zero(ti.f64, 3, 3)
-        precond[i] = m
+        precond[i] = ti.cast(m, ti.static(_dtype(precond))[0])
 
 
 @ti.kernel
@@ -370,8 +379,8 @@ def _row(i, p: ti.template(), packed: ti.template(), slot, clamp: ti.template(),
         for e in range(csr_offset[i], csr_offset[i + 1]):
             s = csr_spring[e]
             dp = pi - _at(p, packed, slot, csr_neighbour[e])
-            d = spring_dir[s]
-            ha, hb = spring_ha[s], spring_hb[s]
+            d = ti.cast(spring_dir[s], ti.f64)
+            ha, hb = ti.cast(spring_ha[s], ti.f64), ti.cast(spring_hb[s], ti.f64)
             if ti.static(clamp):
                 c = ti.max(ha, 0.0)
                 hb = ha + hb - c
@@ -463,7 +472,7 @@ def _cg_row(i, alpha, u: ti.template(), p: ti.template(), r: ti.template(), q: t
     u[i] += alpha * p[i]
     ri = r[i] - alpha * q[i]
     r[i] = ri
-    zi = precond[i] @ ri
+    zi = ti.cast(precond[i], ti.f64) @ ri
     z[i] = zi
     return ri.dot(zi)
 
@@ -504,7 +513,7 @@ def cg_start(r: nd, precond: nd, z: nd, p: nd, u: nd, partial: nd) -> ti.f64:
     for blk in range(nb):
         acc = 0.0
         for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-            zi = precond[i] @ r[i]
+            zi = ti.cast(precond[i], ti.f64) @ r[i]
             z[i] = zi
             p[i] = zi
             u[i] = ti.Vector([0.0, 0.0, 0.0])

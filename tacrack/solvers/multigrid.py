@@ -200,7 +200,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                     r[i] -= alpha * q[i]
                 ri = r[i]
                 fw[_FR, i] = ri
-                di = c0f * (precond[i] @ ri)
+                di = c0f * (ti.cast(precond[i], ti.f64) @ ri)
                 fw[0, i] = di
                 z[i] = di
         for k in ti.static(range(degree_fine - 1)):
@@ -211,7 +211,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                                                  csr_spring, spring_dir, spring_ha, spring_hb,
                                                  table_z, table_x_max, contact_k, damp)
                     fw[_FR, i] = ri
-                    di = stf[k][0] * fw[k % 2, i] + stf[k][1] * (precond[i] @ ri)
+                    di = stf[k][0] * fw[k % 2, i] + stf[k][1] * (ti.cast(precond[i], ti.f64) @ ri)
                     fw[(k + 1) % 2, i] = di
                     z[i] += di
         if ti.static(levels > 0):
@@ -296,7 +296,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                                              spring_ha, spring_hb, table_z, table_x_max,
                                              contact_k, damp)
                         fw[_FR, i] = ri
-                        fw[0, i] = c0f * (precond[i] @ ri)
+                        fw[0, i] = c0f * (ti.cast(precond[i], ti.f64) @ ri)
                 for k in ti.static(range(degree_fine - 1)):
                     for i in r:
                         if scal[_STATE] == 0.0:
@@ -306,7 +306,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                                                          spring_hb, table_z, table_x_max,
                                                          contact_k, damp)
                             fw[_FR, i] = ri
-                            di = stf[k][0] * fw[k % 2, i] + stf[k][1] * (precond[i] @ ri)
+                            di = stf[k][0] * fw[k % 2, i] + stf[k][1] * (ti.cast(precond[i], ti.f64) @ ri)
                             fw[(k + 1) % 2, i] = di
                             if ti.static(k == 0):
                                 z[i] += fw[0, i]
@@ -359,9 +359,10 @@ def assemble_springs(offset: nd, code: nd, spring_nodes: nd, prol: nd, spring_di
                 ni, sign = j, 1.0
             elif role == 3:
                 ni, nj = j, i
-            d = spring_dir[s]
-            ha = ti.max(spring_ha[s], 0.0)
-            hb = spring_ha[s] + spring_hb[s] - ha
+            d = ti.cast(spring_dir[s], ti.f64)
+            ha0, hb0 = ti.cast(spring_ha[s], ti.f64), ti.cast(spring_hb[s], ti.f64)
+            ha = ti.max(ha0, 0.0)
+            hb = ha0 + hb0 - ha
             ks = ha * ti.Matrix.identity(ti.f64, 3) + hb * d.outer_product(d)
             acc += sign * (prol[ni].transpose() @ (ks @ prol[nj]))
         val[e] = acc

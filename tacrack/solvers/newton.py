@@ -108,7 +108,7 @@ class NewtonPCG:
         self.mech = mech
         self.settings = settings
         n = mech.node_count
-        self.precond = ti.Matrix.ndarray(3, 3, ti.f64, shape=n)
+        self.precond = ti.Matrix.ndarray(3, 3, mech.tangent_dtype, shape=n)
         self.cg_u, self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.x_trial = (
             ti.Vector.ndarray(3, ti.f64, shape=n) for _ in range(6))
         self.check_every = int(settings.cg_check_every)

@@ -29,17 +29,26 @@ def reduction_scratch(n: int) -> ti.Ndarray:
     return ti.ndarray(ti.f64, shape=(nblocks, 2))
 
 
+PRECISIONS = {"f64": ti.f64, "f32": ti.f32}
+"""``solver.tangent_precision``: the storage of what the tangent product streams"""
+
+
 class Mechanics:
     """Springs, gravity, supports: geometry, forces, energy and drying on a (model, state)."""
 
-    def __init__(self, model: Model, state: State):
+    def __init__(self, model: Model, state: State, *, precision: str = "f64"):
         self.model, self.state = model, state
         n, s = model.node_count, model.spring_count
         self.node_count, self.spring_count = n, s
-        self.spring_dir = _vec(s)
+        if precision not in PRECISIONS:
+            raise ValueError(f"unknown tangent precision {precision!r} (f64 or f32)")
+        self.tangent_dtype = PRECISIONS[precision]
+        """dtype of the spring directions, tangent coefficients and preconditioner blocks
+        (``solver.tangent_precision``); everything else is f64"""
+        self.spring_dir = ti.Vector.ndarray(3, self.tangent_dtype, shape=s)
         self.spring_tension = ti.ndarray(ti.f64, shape=s)
-        self.spring_ha = ti.ndarray(ti.f64, shape=s)
-        self.spring_hb = ti.ndarray(ti.f64, shape=s)
+        self.spring_ha = ti.ndarray(self.tangent_dtype, shape=s)
+        self.spring_hb = ti.ndarray(self.tangent_dtype, shape=s)
         self.spring_energy = ti.ndarray(ti.f64, shape=s)
         self.spring_ratio = ti.ndarray(ti.f64, shape=s)
         """stretch over the natural length over the threshold (> 1: past it)"""
