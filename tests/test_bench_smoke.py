@@ -32,6 +32,8 @@ def test_spring_iteration_matches_numpy_and_writes_csv(tmp_path):
         nodes_per_spring = row["nodes"] / row["springs"]
         assert abs(row["bytes_per_spring"] - row["f32_bytes_per_spring"]
                    - (20 + 36 * nodes_per_spring)) < 1e-9
+        # the solver's own PCG was timed too (rates, not judged: a smoke test)
+        assert row["device_Msprings_per_s"] > 0 and row["device32_Msprings_per_s"] > 0
     assert out["bandwidth"]["taichi_check"] == 0.0
     rows = list(csv.DictReader(open(tmp_path / "spring_quick.csv")))
     assert [int(r["n"]) for r in rows] == [4, 6]

@@ -301,6 +301,33 @@ class VariantF32:
         return rz_new
 
 
+def device_seconds_per_iteration(m, r0, min_seconds: float, launches: int = 16) -> float:
+    """Seconds per iteration of the PCG the solver runs (``kernels.cg_iterations_dev``:
+    ``CG_UNROLL`` iterations per launch, alpha, beta and the stopping test on the device, the
+    host looking at the scalars once per ``launches`` launches, as ``NewtonPCG`` does every
+    ``cg_check_every`` = 16 iterations). Blocks of ``launches`` launches from a fresh start
+    (the start not timed), iterations counted by the device (``CG_ITERS``: a small lattice
+    that converges exactly within a block does nothing in its last launches)."""
+    total_t, total_it = 0.0, 0
+    scal = ti.ndarray(ti.f64, shape=8)
+    while total_t < min_seconds or total_it < 4 * K.CG_UNROLL:
+        rz = taichi_start(m, r0)
+        init = np.zeros(8)
+        init[K.CG_RZ] = rz  # target 0: runs every launch unless it converges exactly
+        scal.from_numpy(init)
+        ti.sync()
+        t0 = time.perf_counter()
+        for _ in range(launches):
+            K.cg_iterations_dev(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed, m.node_anchor_k,
+                                m.csr_offset, m.csr_neighbour, m.csr_spring, m.spring_dir,
+                                m.spring_ha, m.spring_hb, m.cg_u, m.cg_r, m.precond, m.cg_z,
+                                m.partial, scal, *m.table_args(), 0.0)
+        done = scal.to_numpy()[K.CG_ITERS]
+        total_t += time.perf_counter() - t0
+        total_it += int(done)
+    return total_t / total_it
+
+
 def _timed(fn, rz, min_iters: int, min_seconds: float, restart=None):
     """Seconds per call of ``fn`` (iterations chained through rz). A small lattice can
     converge exactly within the timing (p = 0, then p.q = 0): ``restart`` starts the
@@ -392,6 +419,16 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
     row["f32_floor_Msprings_per_s"] = ns / (b32 / (bandwidth_GBps * 1e9)) / 1e6
     row["f32_bandwidth_fraction"] = b32 / (bandwidth_GBps * 1e9) / t_32
     row["fused_bandwidth_fraction"] = floor / t_f
+    # the PCG the solver runs (device scalars, four iterations per launch), f64 and f32
+    # storage, interleaved three times, best of each
+    best = {"f64": math.inf, "f32": math.inf}
+    for _ in range(3):
+        for key, mm in (("f64", model), ("f32", m32)):
+            best[key] = min(best[key], device_seconds_per_iteration(mm, r0, min_seconds / 2))
+    row["device_Msprings_per_s"] = ns / best["f64"] / 1e6
+    row["device_bandwidth_fraction"] = floor / best["f64"]
+    row["device32_Msprings_per_s"] = ns / best["f32"] / 1e6
+    row["device32_bandwidth_fraction"] = b32 / (bandwidth_GBps * 1e9) / best["f32"]
     if variant:
         var = VariantF32(model)
         rz_v = taichi_start(model, r0)
@@ -414,7 +451,9 @@ COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "fused_Msprings_per
            "variant_bandwidth_fraction", "variant_agreement_rel", "taichi_s_per_iter",
            "numpy_s_per_iter", "floor_s_per_iter", "bytes_per_iter", "variant_bytes_per_iter",
            "fused_bandwidth_fraction", "f32_Msprings_per_s", "f32_bytes_per_spring",
-           "f32_floor_Msprings_per_s", "f32_bandwidth_fraction", "f32_agreement_rel"]
+           "f32_floor_Msprings_per_s", "f32_bandwidth_fraction", "f32_agreement_rel",
+           "device_Msprings_per_s", "device_bandwidth_fraction", "device32_Msprings_per_s",
+           "device32_bandwidth_fraction"]
 
 
 def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
@@ -446,8 +485,8 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
     print("(ratio = Taichi / numpy; of floor = (bytes / B) / measured time; tangent = "
           "tangent_apply's share of the iteration)")
     print()
-    print("the solver's fused iteration (tangent_apply + cg_update), f64 and f32 storage "
-          "(solver.tangent_precision)")
+    print("the two-launch iteration (tangent_apply + cg_update, a host round trip each), f64 "
+          "and f32 storage (solver.tangent_precision)")
     print(f"{'n':>4} {'f64 M/s':>8} {'of floor':>8} {'f32 M/s':>8} {'B/spring':>8} "
           f"{'floor M/s':>9} {'of floor':>8} {'f32/f64':>7} {'f32 agree':>9}")
     for r in rows:
@@ -456,6 +495,15 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
               f"{r['f32_floor_Msprings_per_s']:>9.1f} {r['f32_bandwidth_fraction']:>8.2f} "
               f"{r['f32_Msprings_per_s'] / r['fused_Msprings_per_s']:>7.2f} "
               f"{r['f32_agreement_rel']:>9.1e}")
+    print()
+    print("the PCG the solver runs (kernels.cg_iterations_dev: scalars on the device, "
+          f"{K.CG_UNROLL} iterations per launch), best of 3 interleaved")
+    print(f"{'n':>4} {'f64 M/s':>8} {'of floor':>8} {'f32 M/s':>8} {'of floor':>8} {'f32/f64':>7}")
+    for r in rows:
+        print(f"{r['n']:>4} {r['device_Msprings_per_s']:>8.1f} "
+              f"{r['device_bandwidth_fraction']:>8.2f} {r['device32_Msprings_per_s']:>8.1f} "
+              f"{r['device32_bandwidth_fraction']:>8.2f} "
+              f"{r['device32_Msprings_per_s'] / r['device_Msprings_per_s']:>7.2f}")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         name = "spring_quick.csv" if quick else "spring.csv"

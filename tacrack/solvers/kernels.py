@@ -466,13 +466,19 @@ def tangent_apply_dev(p: nd, q: nd, x: nd, node_mass: nd, node_fixed: nd, node_a
 
 
 @ti.func
+def _precond(precond: ti.template(), i, r):
+    """Block i of the block-Jacobi preconditioner times r (f64 whatever the storage)."""
+    return ti.cast(precond[i], ti.f64) @ r
+
+
+@ti.func
 def _cg_row(i, alpha, u: ti.template(), p: ti.template(), r: ti.template(), q: ti.template(),
             precond: ti.template(), z: ti.template()):
     """Node i of a PCG update: u += alpha p; r -= alpha q; z = P r; returns r . z there."""
     u[i] += alpha * p[i]
     ri = r[i] - alpha * q[i]
     r[i] = ri
-    zi = ti.cast(precond[i], ti.f64) @ ri
+    zi = _precond(precond, i, ri)
     z[i] = zi
     return ri.dot(zi)
 
@@ -513,7 +519,7 @@ def cg_start(r: nd, precond: nd, z: nd, p: nd, u: nd, partial: nd) -> ti.f64:
     for blk in range(nb):
         acc = 0.0
         for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-            zi = ti.cast(precond[i], ti.f64) @ r[i]
+            zi = _precond(precond, i, r[i])
             z[i] = zi
             p[i] = zi
             u[i] = ti.Vector([0.0, 0.0, 0.0])

@@ -200,7 +200,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                     r[i] -= alpha * q[i]
                 ri = r[i]
                 fw[_FR, i] = ri
-                di = c0f * (ti.cast(precond[i], ti.f64) @ ri)
+                di = c0f * K._precond(precond, i, ri)
                 fw[0, i] = di
                 z[i] = di
         for k in ti.static(range(degree_fine - 1)):
@@ -211,7 +211,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                                                  csr_spring, spring_dir, spring_ha, spring_hb,
                                                  table_z, table_x_max, contact_k, damp)
                     fw[_FR, i] = ri
-                    di = stf[k][0] * fw[k % 2, i] + stf[k][1] * (ti.cast(precond[i], ti.f64) @ ri)
+                    di = stf[k][0] * fw[k % 2, i] + stf[k][1] * K._precond(precond, i, ri)
                     fw[(k + 1) % 2, i] = di
                     z[i] += di
         if ti.static(levels > 0):
@@ -296,7 +296,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                                              spring_ha, spring_hb, table_z, table_x_max,
                                              contact_k, damp)
                         fw[_FR, i] = ri
-                        fw[0, i] = c0f * (ti.cast(precond[i], ti.f64) @ ri)
+                        fw[0, i] = c0f * K._precond(precond, i, ri)
                 for k in ti.static(range(degree_fine - 1)):
                     for i in r:
                         if scal[_STATE] == 0.0:
@@ -306,7 +306,8 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                                                          spring_hb, table_z, table_x_max,
                                                          contact_k, damp)
                             fw[_FR, i] = ri
-                            di = stf[k][0] * fw[k % 2, i] + stf[k][1] * (ti.cast(precond[i], ti.f64) @ ri)
+                            di = (stf[k][0] * fw[k % 2, i]
+                                  + stf[k][1] * K._precond(precond, i, ri))
                             fw[(k + 1) % 2, i] = di
                             if ti.static(k == 0):
                                 z[i] += fw[0, i]
