@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The cube at N cells a side, 25 h, timed against an older commit's code in one session, one
+# run after the other (docs/benchmarks.md, "Against the code of 39e3899"):
+#   git worktree add /tmp/base 39e3899
+#   demos/against_baseline.sh /tmp/base 32 [OUT]
+# Runs the old code's default cube (local radius 1 then), then today's with radius 1: Jacobi,
+# Jacobi + f32 storage, multigrid, multigrid + f32 storage. Prints wall seconds and the
+# load average after each run. Run it on an otherwise idle machine.
+set -euo pipefail
+base=$(cd "${1:?usage: against_baseline.sh WORKTREE CELLS [OUT]}" && pwd)
+cells=${2:?usage: against_baseline.sh WORKTREE CELLS [OUT]}
+out=${3:-/tmp/against_baseline_$cells}
+mkdir -p "$out"
+out=$(cd "$out" && pwd)
+here=$(cd "$(dirname "$0")/.." && pwd)
+scene() { echo "{\"scene\": \"cube\", \"solver.local_radius\": 1$1}" > "$out/$2.json"; }
+scene "" jacobi
+scene ", \"solver.tangent_precision\": \"f32\"" jacobi_f32
+scene ", \"solver.preconditioner\": \"multigrid\"" multigrid
+scene ", \"solver.preconditioner\": \"multigrid\", \"solver.tangent_precision\": \"f32\"" multigrid_f32
+timed() {
+    local label=$1; shift
+    local t0 t1
+    t0=$(date +%s.%N)
+    "$@" > "$out/$label.log" 2>&1
+    t1=$(date +%s.%N)
+    printf '%-14s %8.1f s  load %s  %s\n' "$label" "$(echo "$t1 - $t0" | bc)" \
+        "$(cut -d' ' -f1-3 /proc/loadavg)" "$(grep '^done' "$out/$label.log")"
+}
+rm -rf "$out/baseline"
+timed baseline env -C "$base" PYTHONPATH="$base" python -m tacrack.demo cube --cells "$cells" \
+    --no-render --out "$out/baseline"
+for s in jacobi jacobi_f32 multigrid multigrid_f32; do
+    timed "$s" env -C "$here" python -m tacrack.demo "$out/$s.json" --cells "$cells" --no-render \
+        --out "$out/$s" --overwrite
+done
