@@ -177,7 +177,8 @@ class SolverConfig:
     coefficients and the block-Jacobi blocks. 'f32' halves those bytes; every sum, the
     forces' tensions, the energy and the CG vectors stay f64 (the directions the forces use
     are then rounded to f32: a relative force error of about 1e-7, far below the Newton
-    tolerance). Off by default (docs/benchmarks.md, 'f32 storage')"""
+    tolerance). Off by default: it pays only on lattices far larger than the caches
+    (docs/benchmarks.md, 'The PCG the solver runs, and f32 storage')"""
 
 
 @dataclass(frozen=True)

@@ -199,6 +199,16 @@ def taichi_iteration(model, rz):
     return rz_new
 
 
+def two_launch_iteration(m, rz):
+    """One iteration of the host-loop PCG (``NewtonPCG.pcg`` with ``cg_check_every`` 0):
+    ``tangent_apply`` then the fused ``cg_update``; returns the new r.z."""
+    pq = K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed, m.node_anchor_k,
+                         m.csr_offset, m.csr_neighbour, m.csr_spring, m.spring_dir, m.spring_ha,
+                         m.spring_hb, m.partial, *m.table_args(), 0.0)
+    return K.cg_update(float(rz) / float(pq), rz, m.cg_u, m.cg_p, m.cg_r, m.cg_q, m.precond,
+                       m.cg_z, m.partial)
+
+
 def taichi_start(model, r0):
     m = model
     K.block_jacobi(m.x, m.node_mass, m.node_fixed, m.node_anchor_k, m.csr_offset, m.csr_spring,
@@ -213,7 +223,7 @@ def iteration_bytes(model) -> dict:
     n, s = model.node_count, model.spring_count
     e = 2 * s
     v = 24  # one f64 3-vector
-    w = 4 if getattr(model, "precision", "f64") == "f32" else 8  # tangent storage's word
+    w = 4 if model.precision == "f32" else 8  # the tangent storage's word
     tangent = (v * n + v * n  # p read, q written
                + v * n + 8 * n + 4 * n + 8 * n  # x, node_mass, node_fixed, node_anchor_k
                + 4 * (n + 1) + 4 * e + 4 * e  # csr_offset, csr_neighbour, csr_spring
@@ -386,14 +396,10 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
                                                  m.spring_hb, m.partial, *m.table_args(), 0.0), v)[1],
                       rz, 5, min_seconds / 2)
     row["tangent_share"] = t_tan / t_ti
-    # the production PCG's current form: tangent_apply + the fused cg_update (2 launches)
-    def fused(v):
-        pq = K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed, m.node_anchor_k,
-                             m.csr_offset, m.csr_neighbour, m.csr_spring, m.spring_dir,
-                             m.spring_ha, m.spring_hb, m.partial, *m.table_args(), 0.0)
-        return K.cg_update(float(v) / float(pq), v, m.cg_u, m.cg_p, m.cg_r, m.cg_q, m.precond, m.cg_z, m.partial)
+    # the host-loop PCG: tangent_apply + the fused cg_update (2 launches)
     rz_f = taichi_start(model, r0)
-    t_f, _ = _timed(fused, rz_f, 5, min_seconds, restart=lambda: taichi_start(model, r0))
+    t_f, _ = _timed(lambda v: two_launch_iteration(model, v), rz_f, 5, min_seconds,
+                    restart=lambda: taichi_start(model, r0))
     row["fused_Msprings_per_s"] = ns / t_f / 1e6
     row["tangent_GBps"] = nbytes["tangent"] / t_tan / 1e9
     # the same fused iteration with f32 storage (solver.tangent_precision = 'f32')
@@ -403,16 +409,8 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
         rz_32 = taichi_iteration(m32, rz_32)
     row["f32_agreement_rel"] = float(np.max(np.abs(m32.cg_u.to_numpy() - u_check))
                                      / np.max(np.abs(u_check)))
-
-    def fused32(v):
-        pq = K.tangent_apply(m32.cg_p, m32.cg_q, m32.x, m32.node_mass, m32.node_fixed,
-                             m32.node_anchor_k, m32.csr_offset, m32.csr_neighbour, m32.csr_spring,
-                             m32.spring_dir, m32.spring_ha, m32.spring_hb, m32.partial,
-                             *m32.table_args(), 0.0)
-        return K.cg_update(float(v) / float(pq), v, m32.cg_u, m32.cg_p, m32.cg_r, m32.cg_q,
-                           m32.precond, m32.cg_z, m32.partial)
-    t_32, _ = _timed(fused32, taichi_start(m32, r0), 5, min_seconds,
-                     restart=lambda: taichi_start(m32, r0))
+    t_32, _ = _timed(lambda v: two_launch_iteration(m32, v), taichi_start(m32, r0), 5,
+                     min_seconds, restart=lambda: taichi_start(m32, r0))
     b32 = iteration_bytes(m32)["total"]
     row["f32_Msprings_per_s"] = ns / t_32 / 1e6
     row["f32_bytes_per_spring"] = b32 / ns

@@ -28,11 +28,16 @@ mat3 = ti.types.matrix(3, 3, ti.f64)
 
 
 def _dtype(arr):
-    """(scalar dtype of a kernel's ndarray argument,), read at compile time as
-    ``ti.static(_dtype(a))[0]``: stores into an f32 array (``solver.tangent_precision``)
-    cast explicitly, without Taichi's precision warning."""
+    """(scalar dtype of a kernel's ndarray argument,), read at compile time (``_stored``)."""
     t = arr.get_type().element_type
     return (t.element_type() if hasattr(t, "element_type") else t,)
+
+
+@ti.func
+def _stored(arr: ti.template(), v):
+    """v cast to the scalar type of ``arr``, for a store into it: an f32 array
+    (``solver.tangent_precision``) takes f64 values without Taichi's precision warning."""
+    return ti.cast(v, ti.static(_dtype(arr))[0])
 
 
 @ti.func
@@ -119,14 +124,14 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
                 k *= tooth_stiffness[t]
                 threshold = 1.0 + (threshold - 1.0) * tooth_strain[t]
             stretch = length - spring_rest[s]
-            spring_dir[s] = ti.cast(d, ti.static(_dtype(spring_dir))[0])
+            spring_dir[s] = _stored(spring_dir, d)
             spring_tension[s] = k * stretch
             spring_energy[s] = 0.5 * k * stretch * stretch
             ha = k * (1.0 - spring_rest[s] / ti.max(length, 1e-300))
             if clamp != 0:
                 ha = ti.max(0.0, ha)
-            spring_ha[s] = ti.cast(ha, ti.static(_dtype(spring_ha))[0])
-            spring_hb[s] = ti.cast(k - ha, ti.static(_dtype(spring_hb))[0])
+            spring_ha[s] = _stored(spring_ha, ha)
+            spring_hb[s] = _stored(spring_hb, k - ha)
             # stretch over the natural (dried) length L0 A, over the threshold; springs that
             # cannot break (both ends held) report 0
             if use_gauge != 0:
@@ -137,11 +142,11 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
                 spring_ratio[s] = (length / (spring_rest0[s] * spring_ratio_a[s]) / threshold
                                    * spring_breakable[s])
         else:
-            spring_dir[s] = ti.cast(ti.Vector([0.0, 0.0, 0.0]), ti.static(_dtype(spring_dir))[0])
+            spring_dir[s] = _stored(spring_dir, ti.Vector([0.0, 0.0, 0.0]))
             spring_tension[s] = 0.0
             spring_energy[s] = 0.0
-            spring_ha[s] = ti.cast(0.0, ti.static(_dtype(spring_ha))[0])
-            spring_hb[s] = ti.cast(0.0, ti.static(_dtype(spring_hb))[0])
+            spring_ha[s] = _stored(spring_ha, 0.0)
+            spring_hb[s] = _stored(spring_hb, 0.0)
             spring_ratio[s] = 0.0
 
 
@@ -333,7 +338,7 @@ def block_jacobi(x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd, csr_of
                         m[c, c] = 0.0
             else:
                 m = ti.Matrix.zero(ti.f64, 3, 3)
-        precond[i] = ti.cast(m, ti.static(_dtype(precond))[0])
+        precond[i] = _stored(precond, m)
 
 
 @ti.kernel
