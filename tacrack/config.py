@@ -118,6 +118,11 @@ class MoistureConfig:
     """the surface evaporates at the full rate while w >= this"""
     residual_moisture: float = -0.75
     """air-dry moisture: evaporation stops here (below critical_moisture)"""
+    crack_boundary_layer: float = 0.0
+    """l [cm], the still-air layer the surface's evaporation crosses: > 0 slows evaporation
+    inside narrow cracks (a wall z below the mouth of a crack delta wide gets exp(-z /
+    sqrt(delta l / 2)) of the full rate; docs/moisture.md, 'Narrow cracks'; 2 cm matches the
+    calibrated rate in still room air); 0: every crack wall evaporates at the full rate"""
 
 
 @dataclass(frozen=True)
@@ -327,6 +332,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "evaporation_rate": "float [0, 1]",
         "critical_moisture": "float [-10, 1]",
         "residual_moisture": "float [-10, 1)",
+        "crack_boundary_layer": "float [0, 1e4]",
     },
     "solver": {
         "method": "static | dynamic | implicit",

@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from tacrack.physics import fracture
-from tacrack.physics.moisture import MoistureField, MoistureParams
+from tacrack.physics.moisture import (MoistureField, MoistureParams, narrow_crack_factor,
+                                     surface_distance)
 from tacrack.state import Field
 
 
@@ -28,13 +29,53 @@ class MoistureDrying(MoistureField):
         state.add_field("node_moisture", Field("node", "f8", "device", doc="moisture w"))
         super().__init__(model.lattice, params, w=state.dev["node_moisture"])
         self.model, self.state = model, state
+        self.boundary_layer = float(m.crack_boundary_layer)
+        """moisture.crack_boundary_layer [cm]; > 0: crack walls evaporate by
+        ``narrow_crack_factor`` (``update_masks`` before every moisture step)"""
         self.update_masks()
 
     def update_masks(self):
-        """Conducting tets and evaporating faces from the state's intact tets (after breaks)."""
+        """Conducting tets and evaporating faces from the state's intact tets (after breaks);
+        with a boundary layer, each crack wall's share of the rate from its depth and the
+        crack's current opening (``crack_wall_weights``)."""
         st = self.state
         self.set_conducting_tets(st.tet_intact)
-        self.set_evaporating_faces((st.face_intact_tets == 1) & self.model.face_dries)
+        mask = (st.face_intact_tets == 1) & self.model.face_dries
+        weight = self.crack_wall_weights(mask) if self.boundary_layer > 0 else None
+        self.set_evaporating_faces(mask, weight)
+
+    def crack_wall_weights(self, mask: np.ndarray) -> np.ndarray:
+        """(F,) share of the full evaporation rate per face: 1 on the outer surface (faces
+        of one tet as built); on a crack wall ``narrow_crack_factor`` of its depth (the
+        mean over its nodes of the distance from the outer surface along the exposed
+        surface and across the gap, ``surface_distance``) and the crack's opening there
+        (the largest over its nodes of the widest gap of a broken spring at the node:
+        current length minus natural length, at least 0)."""
+        lat, st = self.lattice, self.state
+        outer = lat.face_tet_count == 1
+        wall = mask & ~outer
+        weight = np.ones(lat.face_count)
+        if not wall.any():
+            return weight
+        n = lat.node_count
+        exposed = np.zeros(n, dtype=bool)
+        exposed[lat.face_nodes[mask].ravel()] = True
+        sources = np.zeros(n, dtype=bool)
+        sources[lat.face_nodes[mask & outer].ravel()] = True
+        edges = np.nonzero(st.spring_surface | st.spring_broken)[0]
+        depth = surface_distance(lat, exposed, sources, edges)
+        broken = np.nonzero(st.spring_broken)[0]
+        opening = np.zeros(n)
+        if len(broken):
+            x = st.pull("x")
+            a, b = lat.spring_nodes[broken].T
+            gap = np.maximum(np.linalg.norm(x[b] - x[a], axis=1) - st.pull("spring_rest")[broken], 0.0)
+            np.maximum.at(opening, a, gap)
+            np.maximum.at(opening, b, gap)
+        fn = lat.face_nodes[wall]
+        weight[wall] = narrow_crack_factor(depth[fn].mean(axis=1), opening[fn].max(axis=1),
+                                           self.boundary_layer)
+        return weight
 
     def mean(self) -> float:
         """Volume-weighted mean moisture."""

@@ -358,6 +358,8 @@ class Simulation:
         """Advance the drying clock to t_next; returns breaks in this step."""
         if self.moisture is not None:
             t0 = time.perf_counter()
+            if self.moisture.boundary_layer > 0:  # the cracks' openings moved since
+                self.moisture.update_masks()
             info = self.moisture.step((t_next - self.state.t) * 3600.0)
             self._moisture_wall += time.perf_counter() - t0
             if not info["converged"]:

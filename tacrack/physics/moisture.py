@@ -217,13 +217,18 @@ def _conductance(st_offset: nd, st_entry: nd, tet_geom: nd, tet_d: nd, cond: nd)
 
 @ti.kernel
 def _node_area(nf_offset: nd, nf_face: nd, face_area: nd, face_evap: nd, node_area: nd):
-    """a_i = sum over the exposed faces holding node i of area / 3 (fixed order)."""
+    """a_i = sum over the exposed faces holding node i of weight x area / 3 (fixed order;
+    the weight is 1 on a face open to the air, less on a crack wall that the air reaches
+    only through a narrow gap: ``narrow_crack_factor``)."""
     for i in node_area:
         a = 0.0
         for e in range(nf_offset[i], nf_offset[i + 1]):
             f = nf_face[e]
-            if face_evap[f] != 0:
+            wt = face_evap[f]
+            if wt == 1.0:  # the outer surface: the same sum as without weights, bit for bit
                 a += face_area[f] / 3.0
+            elif wt > 0.0:
+                a += wt * (face_area[f] / 3.0)
         node_area[i] = a
 
 
@@ -413,6 +418,48 @@ def tet_edge_geometry(lattice: Lattice) -> np.ndarray:
     return -vol[:, None] * dots
 
 
+def surface_distance(lattice: Lattice, exposed: np.ndarray, sources: np.ndarray,
+                     edges: np.ndarray) -> np.ndarray:
+    """Shortest distance [cm, rest geometry] from the ``sources`` nodes to every node,
+    along the springs ``edges`` (indices) whose two ends are ``exposed`` nodes: how far
+    inside a crack a wall node lies, measured along the crack's walls from the surface it
+    opens on. inf where no such path reaches (a void sealed from the air). Bellman-Ford
+    sweeps in numpy (each sweep relaxes every edge both ways; as many sweeps as the
+    longest path has springs)."""
+    sn = lattice.spring_nodes[edges]
+    keep = exposed[sn[:, 0]] & exposed[sn[:, 1]]
+    a, b = sn[keep, 0], sn[keep, 1]
+    length = lattice.spring_rest_length[edges][keep]
+    d = np.where(sources & exposed, 0.0, np.inf)
+    while True:
+        new = d.copy()
+        np.minimum.at(new, b, d[a] + length)
+        np.minimum.at(new, a, d[b] + length)
+        if np.array_equal(new, d):
+            return d
+        d = new
+
+
+def narrow_crack_factor(depth: np.ndarray, opening: np.ndarray, boundary_layer: float) -> np.ndarray:
+    """Share of the full evaporation rate E that a crack wall gets at ``depth`` z [cm]
+    below the crack's mouth where the crack is ``opening`` delta [cm] wide: exp(-z /
+    lambda), lambda = sqrt(delta l / 2), l = ``boundary_layer`` [cm]. The fin solution for
+    vapour in a deep slot (docs/moisture.md, 'Narrow cracks'): the outer surface loses
+    E = D_v dc / l through a still-air layer of thickness l; in a slot of width delta
+    whose walls see that same resistance, the vapour concentration c(z) obeys
+    D_v delta c'' = 2 D_v (c - c_sat) / l, so the wall flux falls as exp(-z / lambda).
+    1 at the mouth (z = 0); 0 where the crack is closed (delta = 0) below it, and where no
+    path reaches the air (z = inf). ``boundary_layer`` 0 or less: 1 everywhere (every wall
+    evaporates at the full rate)."""
+    z = np.asarray(depth, dtype=np.float64)
+    if boundary_layer <= 0.0:
+        return np.ones_like(z)
+    lam = np.sqrt(np.maximum(np.asarray(opening, dtype=np.float64), 0.0) * boundary_layer / 2.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.exp(-z / lam)
+    return np.where(z <= 0.0, 1.0, np.where(lam > 0.0, np.nan_to_num(f, nan=0.0), 0.0))
+
+
 class MoistureField:
     """Normalised moisture per node of a lattice, stepped implicitly.
 
@@ -474,7 +521,7 @@ class MoistureField:
         self._face_area = arr(self.face_area, ti.f64)
         self._node_mass = arr(mass, ti.f64)
         self._tet_conducting = zeros((t,), ti.i32)
-        self._face_evap = zeros((f,), ti.i32)
+        self._face_evap = zeros((f,))
         self._node_area = zeros((n,))
         self._tet_d = zeros((t,))
         self._cond = zeros((s,))
@@ -501,13 +548,20 @@ class MoistureField:
             raise ValueError(f"tet mask needs shape ({self.lattice.tet_count},), got {m.shape}")
         self._tet_conducting.from_numpy(m.astype(np.int32))
 
-    def set_evaporating_faces(self, mask) -> None:
+    def set_evaporating_faces(self, mask, weight=None) -> None:
         """Bool per face: True for faces that evaporate (outer surface and crack walls, not
-        the faces on the table)."""
+        the faces on the table). ``weight`` (optional, per face, in [0, 1]): the share of the
+        full rate E an evaporating face gets (``narrow_crack_factor``; default 1)."""
         m = np.asarray(mask, dtype=bool)
         if m.shape != (self.lattice.face_count,):
             raise ValueError(f"face mask needs shape ({self.lattice.face_count},), got {m.shape}")
-        self._face_evap.from_numpy(m.astype(np.int32))
+        wt = m.astype(np.float64)
+        if weight is not None:
+            w = np.asarray(weight, dtype=np.float64)
+            if w.shape != m.shape or not np.all((w >= 0.0) & (w <= 1.0)):
+                raise ValueError(f"face weights need shape {m.shape} and values in [0, 1]")
+            wt *= w
+        self._face_evap.from_numpy(wt)
         _node_area(self._nf_offset, self._nf_face, self._face_area, self._face_evap, self._node_area)
 
     def evaporating_area(self) -> float:
