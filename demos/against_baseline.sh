@@ -13,11 +13,13 @@ out=${3:-/tmp/against_baseline_$cells}
 mkdir -p "$out"
 out=$(cd "$out" && pwd)
 here=$(cd "$(dirname "$0")/.." && pwd)
-scene() { echo "{\"scene\": \"cube\", \"solver.local_radius\": 1$1}" > "$out/$2.json"; }
-scene "" jacobi
-scene ", \"solver.tangent_precision\": \"f32\"" jacobi_f32
-scene ", \"solver.preconditioner\": \"multigrid\"" multigrid
-scene ", \"solver.preconditioner\": \"multigrid\", \"solver.tangent_precision\": \"f32\"" multigrid_f32
+# the local policy at 0.25 h, as 39e3899's default (the cube's own default is sequential
+# breaking at 0.1 h with multigrid since: scenes.CUBE_SOLVER); scene PRECONDITIONER EXTRA NAME
+scene() { echo "{\"scene\": \"cube\", \"solver.fracture\": \"local\", \"solver.local_radius\": 1, \"solver.drying_step_h\": 0.25, \"solver.preconditioner\": \"$1\"$2}" > "$out/$3.json"; }
+scene jacobi "" jacobi
+scene jacobi ", \"solver.tangent_precision\": \"f32\"" jacobi_f32
+scene multigrid "" multigrid
+scene multigrid ", \"solver.tangent_precision\": \"f32\"" multigrid_f32
 timed() {
     local label=$1; shift
     local t0 t1

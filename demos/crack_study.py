@@ -98,9 +98,9 @@ def plate(h: float) -> dict:
     """The paper's 10 x 2 x 0.4 cm shrink plate, base sealed, free otherwise (a 3-2-1 hold
     removes rigid motion only, no gravity): its length ratio against the paper's A(t)."""
     from tacrack.physics.supports import face_on_table
-    from tacrack.scenes import get_scene, with_changes
+    from tacrack.scenes import get_scene, local_cube, with_changes
     from tacrack.simulation import Simulation
-    cfg = with_changes(get_scene("cube", "tiny"), name="shrink_plate", size=(10.0, 2.0, 0.4),
+    cfg = with_changes(local_cube("tiny"), name="shrink_plate", size=(10.0, 2.0, 0.4),
                        cell_size=h, hours=25.0, frame_every_h=1.0, gravity=False,
                        **{"drying.model": "diffusion", "support.table_x_max": -1e9})
     sim = Simulation(cfg)
@@ -170,7 +170,7 @@ def main(argv=None) -> int:
         return 0
     import taichi as ti
     ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
-    from tacrack.scenes import get_scene, with_changes
+    from tacrack.scenes import get_scene, local_cube, with_changes
     if cmd == "plate":
         for h in args:
             _record(plate(float(h)))
@@ -190,7 +190,7 @@ def main(argv=None) -> int:
         hours = float(args[3]) if len(args) > 3 else 25.0
         policy = args[4] if len(args) > 4 else "local"
         radius = int(args[5]) if len(args) > 5 else 2
-        cfg = with_changes(get_scene("cube", "tiny"), cell_size=4.0 / n, hours=hours,
+        cfg = with_changes(local_cube("tiny"), cell_size=4.0 / n, hours=hours,
                            frame_every_h=1.0,
                            **{"drying.model": model, "drying.threshold_scaling": scaling,
                               "solver.fracture": policy, "solver.local_radius": radius})

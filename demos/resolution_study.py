@@ -23,12 +23,12 @@ FIELDS = ["n", "h_cm", "springs", "first_break_h", "broken_13h", "broken_17h", "
 
 def study(cells, hours, seed=0, changes=None):
     from tacrack.analysis import cube_cracks
-    from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+    from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
     from tacrack.simulation import Simulation
 
     rows = []
     for n in cells:
-        cfg = with_changes(get_scene("cube", "default"), cell_size=CUBE_SIZE_CM / n,
+        cfg = with_changes(local_cube("default"), cell_size=CUBE_SIZE_CM / n,
                            hours=hours, seed=seed, **(changes or {}))
         sim = Simulation(cfg)
         broken = {}

@@ -345,6 +345,9 @@ class Simulation:
             released_springs=self.released_count, mean_moisture=self.mean_moisture(),
             moisture_s=round(self._moisture_wall, 3), deepest_crack_cm=self.deepest_crack())
         self.recorder.write(frame, snap, burst=burst)
+        newton = getattr(self.stepper, "newton", None)
+        if newton is not None:  # a run resumed from this frame starts without solver history
+            newton.forget_history()
         self.result.frames.append(frame)
         self._iters = [0, 0]
         self._breaks_since_frame = 0

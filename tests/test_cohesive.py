@@ -13,7 +13,7 @@ import pytest
 from tacrack.config import DryingConfig, SceneConfig, SolverConfig
 from tacrack.physics import fracture
 from tacrack.physics.material import PAPER_CLAY
-from tacrack.scenes import get_scene, with_changes
+from tacrack.scenes import local_cube, with_changes
 from tacrack.simulation import Simulation
 
 H_REF = PAPER_CLAY.stiffness_reference_cell
@@ -129,7 +129,7 @@ def test_cohesive_at_the_reference_cell_is_the_papers_brittle_model_bit_for_bit(
     """At h = 0.5 >= h_ref the cohesive spring has one tooth: the run is the fixed one."""
     rows = {}
     for scaling in ("fixed", "cohesive"):
-        cfg = with_changes(get_scene("cube", "tiny"), **{"drying.threshold_scaling": scaling})
+        cfg = with_changes(local_cube("tiny"), **{"drying.threshold_scaling": scaling})
         out = tmp_path / scaling
         Simulation(cfg, out_dir=out).run()
         with open(out / "metrics.csv") as fh:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from tacrack.scenes import get_scene, with_changes
+from tacrack.scenes import local_cube, with_changes
 from tacrack.simulation import Simulation
 
 
 def _run(every: int):
-    cfg = with_changes(get_scene("cube", "tiny"), hours=15.0,
+    cfg = with_changes(local_cube("tiny"), hours=15.0,
                        **{"solver.cg_check_every": every})
     sim = Simulation(cfg)
     res = sim.run()
@@ -22,7 +22,7 @@ def test_device_scalars_give_the_host_loops_iterates_and_few_round_trips():
     past the stop do nothing); with k = 16 a solve of i iterations makes at most
     1 (r.z at the start) + ceil(i / 16) round trips."""
     host, rh = _run(0)
-    assert get_scene("cube", "tiny").solver.cg_check_every == 16  # the default
+    assert local_cube("tiny").solver.cg_check_every == 16  # the default
     for every in (1, 8, 16):  # 1: one fused iteration per launch; 8, 16: four per launch
         dev, rd = _run(every)
         assert np.array_equal(dev.state.pull("x"), host.state.pull("x"))

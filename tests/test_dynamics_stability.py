@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from _helpers import make_mech
-from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
 from tacrack.simulation import Simulation
 from tacrack.solvers.dynamic import DivergenceError, ExplicitIntegrator, critical_step
 from _helpers import free_config, hold, spring_lattice
@@ -20,7 +20,7 @@ from _helpers import free_config, hold, spring_lattice
 
 def small_cube(**changes):
     """The cube scene at 4^3 cubes (h = 1 cm): the tiny scene's physics, 8x fewer nodes."""
-    return with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / 4, **changes)
+    return with_changes(local_cube("tiny"), cell_size=CUBE_SIZE_CM / 4, **changes)
 
 
 def true_limit_ratio(mech) -> float:

@@ -7,14 +7,14 @@ import pytest
 
 from tacrack import recorder
 from tacrack.film import Timeline, even_times
-from tacrack.scenes import get_scene, with_changes
+from tacrack.scenes import get_scene, local_cube, with_changes
 from tacrack.simulation import Simulation
 
 
 @pytest.fixture(scope="module")
 def cube_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("film") / "cube"
-    sim = Simulation(get_scene("cube", "tiny"), out_dir=out)
+    sim = Simulation(local_cube("tiny"), out_dir=out)
     res = sim.run()
     return out, sim, res
 
@@ -135,7 +135,7 @@ def test_deepest_crack_metric(tmp_path):
     """Reference: for a box the depth below its drying faces is the distance to the
     nearest of those planes (the chamfer distance is exact along an axis); the metric is
     the largest such depth over the broken springs' ends."""
-    cfg = with_changes(get_scene("cube", "tiny"), hours=25.0)
+    cfg = with_changes(local_cube("tiny"), hours=25.0)
     sim = Simulation(cfg, out_dir=tmp_path)
     res = sim.run()
     x = sim.model.x_rest
@@ -227,7 +227,7 @@ def test_a_stop_before_the_last_compaction_is_finished_by_resume(tmp_path, monke
     """A kill after the last frame but before the frame FULL_FRAMES back was compacted
     leaves that one whole; resume finds the run complete and compacts it, so the folder is
     byte for byte the one of a run never stopped."""
-    cfg = get_scene("cube", "tiny")
+    cfg = local_cube("tiny")
     Simulation(cfg, out_dir=tmp_path / "ref").run()
     skipped = []
     real = recorder.demote_frame

@@ -5,7 +5,7 @@ import pytest
 
 from tacrack.config import DryingConfig, SceneConfig, SolverConfig, SupportConfig
 from tacrack.physics.material import PAPER_CLAY
-from tacrack.scenes import get_scene, with_changes
+from tacrack.scenes import local_cube, with_changes
 from tacrack.simulation import Simulation
 
 
@@ -75,7 +75,7 @@ def test_held_thin_layer_first_breaks_at_11_1_h():
 
 
 def _broken_after(seed, hours=13.0):
-    cfg = with_changes(get_scene("cube", "tiny"), seed=seed, hours=hours)
+    cfg = with_changes(local_cube("tiny"), seed=seed, hours=hours)
     sim = Simulation(cfg)
     res = sim.run()
     return res.broken_set(), sim.mech.x.to_numpy()
@@ -116,7 +116,7 @@ def test_crossing_springs_and_fracture_energy_scaling():
     for a in (1.0, clay.shrink_limit):
         g = [fracture_energy_per_area(clay, hh, a) for hh in (0.4, 0.2, 0.1)]
         assert g[1] / g[0] == pytest.approx(0.5) and g[2] / g[0] == pytest.approx(0.25)
-        cfg = get_scene("cube", "tiny")
+        cfg = local_cube("tiny")
         cfg = with_changes(cfg, **{"drying.threshold_scaling": "energy"})
         ge = [fracture_energy_per_area(clay, hh, a, threshold_gain(cfg, hh)) for hh in (0.4, 0.2, 0.1)]
         assert ge[1] == pytest.approx(ge[0]) and ge[2] == pytest.approx(ge[0])
@@ -149,7 +149,7 @@ def test_gauge_chains_are_straight_and_cut_by_breaks():
     # at the paper's cell the gauge is the spring: same breaks as the fixed threshold
     runs = []
     for scaling in ("fixed", "gauge"):
-        cfg = with_changes(get_scene("cube", "tiny"), cell_size=0.4, size=(3.2, 3.2, 3.2), hours=14.0,
+        cfg = with_changes(local_cube("tiny"), cell_size=0.4, size=(3.2, 3.2, 3.2), hours=14.0,
                            **{"drying.threshold_scaling": scaling})
         runs.append(Simulation(cfg).run().broken_set())
     assert runs[0] == runs[1] and len(runs[0]) > 0

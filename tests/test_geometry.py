@@ -13,9 +13,9 @@ from tacrack import api
 from tacrack.config import ConfigError, SceneConfig, lattice_counts
 from tacrack.physics import geometry as G
 from tacrack.physics.lattice import build_box, build_voxels
-from tacrack.scenes import get_scene, with_changes
+from tacrack.scenes import get_scene, local_cube, with_changes
 
-TINY = get_scene("cube", "tiny")  # 4 cm, h = 0.5 cm: 8 cells a side
+TINY = local_cube("tiny")  # 4 cm, h = 0.5 cm: 8 cells a side
 
 
 @pytest.fixture(autouse=True)

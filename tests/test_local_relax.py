@@ -8,12 +8,12 @@ region's growth rule as ``QuasiStatic.relax_local`` states it."""
 import numpy as np
 import pytest
 
-from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
 from tacrack.simulation import Simulation
 
 
 def _cube(n, hours, local, **changes):
-    return with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / n, hours=hours,
+    return with_changes(local_cube("tiny"), cell_size=CUBE_SIZE_CM / n, hours=hours,
                         frame_every_h=hours, **{"solver.local_relax": local, **changes})
 
 
@@ -147,7 +147,7 @@ def test_tiny_cube_breaks_as_many_springs_with_local_relaxation():
     out = {}
     for local in (False, True):
         roles = set()
-        sim = Simulation(with_changes(get_scene("cube", "tiny"), **{"solver.local_relax": local}))
+        sim = Simulation(with_changes(local_cube("tiny"), **{"solver.local_relax": local}))
         sim.observers.append(lambda ev, **info: roles.add(info["role"]) if ev == "relax" else None)
         res = sim.run()
         out[local] = (len(res.broken_set()), res.first_break_h, roles)

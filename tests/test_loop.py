@@ -2,7 +2,7 @@
 they see adds up to the metrics (a conservation of counts, no monkeypatching)."""
 import numpy as np
 
-from tacrack.scenes import get_scene, with_changes
+from tacrack.scenes import local_cube, with_changes
 from tacrack.simulation import Simulation
 
 
@@ -12,7 +12,7 @@ def test_observers_see_what_the_metrics_count():
     def watch(event, **info):
         events[event].append(info)
 
-    cfg = with_changes(get_scene("cube", "tiny"), hours=15.0)
+    cfg = with_changes(local_cube("tiny"), hours=15.0)
     sim = Simulation(cfg, observers=[watch])
     res = sim.run()
     assert len(events["frame"]) == len(res.frames)

@@ -115,9 +115,9 @@ def test_correlated_spread_shares_draws_within_its_length_and_keeps_the_marginal
 def test_model_takes_the_correlated_spread_only_when_asked():
     from tacrack.model import build_model
     from tacrack.physics.material import correlated_spread, threshold_spread
-    from tacrack.scenes import get_scene, with_changes
+    from tacrack.scenes import local_cube, with_changes
     from tacrack.physics.geometry import build_body
-    cfg = with_changes(get_scene("cube", "tiny"), size=(2.0, 2.0, 2.0))
+    cfg = with_changes(local_cube("tiny"), size=(2.0, 2.0, 2.0))
     lat, cfg = build_body(cfg.validate(), None)
     m = build_model(lat, cfg)
     assert np.array_equal(m.spring_spread, threshold_spread(lat.spring_count, 0.1, cfg.seed))

@@ -10,7 +10,7 @@ import taichi as ti
 
 from tacrack.config import DryingConfig, SceneConfig, SupportConfig
 from tacrack.physics.lattice import build_box
-from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
 from tacrack.simulation import Simulation
 from tacrack.solvers import multigrid as MG
 from tacrack.solvers.newton import NewtonPCG, NewtonSettings
@@ -221,7 +221,7 @@ def test_fewer_iterations_than_block_jacobi_on_a_16_cube():
     docs/benchmarks.md 'Multigrid')."""
     per = {}
     for pc in ("jacobi", "multigrid"):
-        cfg = with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / 16, hours=0.25,
+        cfg = with_changes(local_cube("tiny"), cell_size=CUBE_SIZE_CM / 16, hours=0.25,
                            frame_every_h=0.25, **{"solver.preconditioner": pc})
         res = Simulation(cfg).run()
         newton = sum(f.relax_iterations for f in res.frames)
@@ -240,7 +240,7 @@ def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch):
     monkeypatch.setattr(MG, "FIRST", 2)
     runs = {}
     for pc, every in (("multigrid", 0), ("multigrid", 16), ("jacobi", 16)):
-        cfg = with_changes(get_scene("cube", "tiny"), hours=13.0,
+        cfg = with_changes(local_cube("tiny"), hours=13.0,
                            **{"solver.cg_check_every": every, "solver.preconditioner": pc})
         sim = Simulation(cfg)
         runs[pc, every] = (sim, sim.run())

@@ -186,3 +186,24 @@ def test_tiny_dish_breaks_into_polygons():
     side = np.sqrt(np.mean(pieces)) * cfg.cell_size  # the typical polygon's side [cm]
     thickness = cfg.size[2]
     assert thickness <= side <= 10 * thickness, side
+
+
+def test_cube_default_matches_the_converged_reference_on_the_tiny_cube():
+    # the cube's default (sequential, 0.1 h, tolerance 1e-4, multigrid: scenes.CUBE_SOLVER)
+    # was chosen at 24^3 against the chart's converged reference (sequential, 0.1 h,
+    # tolerance 1e-6, block-Jacobi: docs/benchmarks.md section 8). On the tiny cube (38
+    # breaks) it must break the same springs up to one (Jaccard distance < 1/38); the local
+    # policy at 0.25 h it replaced differs by two (0.053), so this can fail
+    from tacrack.scenes import with_changes
+
+    def broken(cfg):
+        sim = Simulation(cfg)
+        sim.run()
+        return sim.state.spring_broken.copy()
+
+    cfg = get_scene("cube", "tiny")
+    assert cfg.solver.fracture == "sequential" and cfg.solver.drying_step_h == 0.1
+    ours = broken(cfg)
+    ref = broken(with_changes(cfg, **{"solver.tolerance": 1e-6, "solver.preconditioner": "jacobi"}))
+    jaccard = 1.0 - (ours & ref).sum() / (ours | ref).sum()
+    assert ref.sum() > 20 and jaccard < 1.0 / ref.sum()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tacrack import recorder
-from tacrack.scenes import get_scene, with_changes
+from tacrack.scenes import local_cube, with_changes
 from tacrack.simulation import Simulation
 
 
@@ -46,7 +46,7 @@ def net_force(z):
 
 @pytest.mark.parametrize("support", ["glued", "resting"])
 def test_force_balance_from_a_snapshot_file_alone(tmp_path, support):
-    cfg = with_changes(get_scene("cube", "tiny"), hours=15.0, **{"support.kind": support})
+    cfg = with_changes(local_cube("tiny"), hours=15.0, **{"support.kind": support})
     Simulation(cfg, out_dir=tmp_path).run()
     snaps = sorted((tmp_path / "snapshots").glob("frame_*.npz"))
     assert len(snaps) > recorder.FULL_FRAMES
@@ -72,7 +72,7 @@ def test_force_balance_from_a_snapshot_file_alone(tmp_path, support):
 def test_snapshot_is_the_whole_state(tmp_path):
     """Every state field is in the snapshot, and a run continued from a snapshot's state
     (loaded into a fresh simulation) gives the same next frame as the run that wrote it."""
-    cfg = with_changes(get_scene("cube", "tiny"), hours=15.0)
+    cfg = with_changes(local_cube("tiny"), hours=15.0)
     sim = Simulation(cfg, out_dir=tmp_path / "a")
     sim.run(hours=12.0)
     from tacrack.recorder import state_from_snapshot

@@ -3,12 +3,12 @@ contact forces carry the weight), and the glued base's held nodes."""
 import numpy as np
 
 from tacrack.physics.lattice import tet_signed_volume
-from tacrack.scenes import get_scene, with_changes
+from tacrack.scenes import local_cube, with_changes
 from tacrack.simulation import Simulation
 
 
 def test_resting_cube_lifts_at_the_corners_and_never_sinks_in():
-    cfg = with_changes(get_scene("cube", "tiny"), hours=14.0, **{"support.kind": "resting"})
+    cfg = with_changes(local_cube("tiny"), hours=14.0, **{"support.kind": "resting"})
     sim = Simulation(cfg)
     sim.run()
     m, lat = sim.model, sim.lattice
@@ -29,7 +29,7 @@ def test_resting_cube_lifts_at_the_corners_and_never_sinks_in():
 
 
 def test_glued_base_holds_and_its_springs_never_break():
-    cfg = with_changes(get_scene("cube", "tiny"), hours=14.0)
+    cfg = with_changes(local_cube("tiny"), hours=14.0)
     sim = Simulation(cfg)
     sim.run()
     m = sim.model
@@ -52,7 +52,7 @@ def test_held_sides_layer_under_gravity_runs_past_onset():
     from tacrack.physics.supports import HELD_X, HELD_Z, supporting_nodes
     held = np.array([0, HELD_X, HELD_Z, 7])
     assert supporting_nodes(held, np.zeros(4)).tolist() == [False, False, True, True]
-    cfg = with_changes(get_scene("cube", "tiny"), size=(4.0, 4.0, 0.5), cell_size=0.25,
+    cfg = with_changes(local_cube("tiny"), size=(4.0, 4.0, 0.5), cell_size=0.25,
                        hours=13.0, frame_every_h=1.0, gravity=True, **{"drying.hold_sides": True})
     sim = Simulation(cfg)
     res = sim.run()

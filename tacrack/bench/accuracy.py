@@ -244,10 +244,10 @@ def write_markdown(rows, chosen, satisfied_both, path):
 
 def run(*, out: Path, quick: bool = False, scenes=("cube", "plate"), plate_hours: float = 60.0,
         cube_hours: float = 25.0):
-    from tacrack.scenes import get_scene, with_changes
+    from tacrack.scenes import get_scene, local_cube, with_changes
     from tacrack.simulation import Simulation
     # warm-up: compile (or load from the offline cache) every kernel the runs use
-    warm = with_changes(get_scene("cube", "tiny"), hours=12.0, frame_every_h=12.0)
+    warm = with_changes(local_cube("tiny"), hours=12.0, frame_every_h=12.0)
     Simulation(warm).run()
     Simulation(with_changes(warm, **{"solver.method": "dynamic", "hours": 0.5})).run()
     rows = []
@@ -255,7 +255,7 @@ def run(*, out: Path, quick: bool = False, scenes=("cube", "plate"), plate_hours
     ref_setting = REFERENCE if not quick else Setting("reference", fracture="sequential",
                                                       step_h=0.1, tolerance=1e-8)
     for scene in scenes:
-        cfg = get_scene(scene, "tiny")
+        cfg = local_cube("tiny") if scene == "cube" else get_scene(scene, "tiny")
         hours = (cube_hours if scene == "cube" else plate_hours) if not quick else 14.0
         ref = run_setting(cfg, ref_setting, hours)
         print(f"{scene}: reference ({ref_setting.fracture}, {ref_setting.step_h} h, tol "

@@ -33,9 +33,9 @@ def run_one(n: int, hours: float, local: bool, *, seed: int = 0, overrides: dict
             stepper=None) -> dict:
     """One cube run; the work its break rounds cost. ``stepper``: a function given the
     simulation's stepper before the run (to set its region constants)."""
-    from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+    from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
     from tacrack.simulation import Simulation
-    cfg = with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / n, hours=hours,
+    cfg = with_changes(local_cube("tiny"), cell_size=CUBE_SIZE_CM / n, hours=hours,
                        frame_every_h=hours, seed=seed,
                        **{"solver.local_relax": local, **(overrides or {})})
     work = {role: {"solves": 0, "newton": 0, "cg": 0, "updates": 0} for role in

@@ -1,7 +1,8 @@
 """The speed-accuracy chart at the default resolution (issue 11, item 5).
 
 Every point is one full run of the default cube (24^3, 25 h, the paper's surface model)
-with one solver setting changed; its accuracy is measured as crack statistics against a
+with its solver settings given in full (most points change one thing of the local policy at
+0.25 h that was the cube's default until this chart chose sequential breaking at 0.1 h); its accuracy is measured as crack statistics against a
 converged reference at the same resolution: sequential breaking (one spring per
 relaxation), a drying step of 0.1 h and a Newton tolerance of 1e-6. At each of the
 paper's stage hours (13, 17, 25 h):
@@ -33,22 +34,40 @@ STAGES = (13.0, 17.0, 25.0)
 JUDGED = (17.0, 25.0)
 STATS = ("broken", "top_frac", "top_spacing", "side_frac", "side_spacing")
 
+LOCAL_025 = {"solver.fracture": "local", "solver.local_radius": 2, "solver.drying_step_h": 0.25,
+             "solver.tolerance": 1e-4, "solver.preconditioner": "jacobi"}
+"""the cube's solver before this chart chose sequential breaking (``scenes.SOLVER_DEFAULT``,
+which the other scenes keep): most points change one thing of it"""
+SEQ_MG = {"solver.fracture": "sequential", "solver.drying_step_h": 0.1, "solver.tolerance": 1e-4,
+          "solver.preconditioner": "multigrid"}
+"""the cube's default now (``scenes.CUBE_SOLVER``)"""
+
 REFERENCE = ("reference: sequential 0.1 h 1e-6",
-             {"solver.fracture": "sequential", "solver.drying_step_h": 0.1, "solver.tolerance": 1e-6})
+             {"solver.fracture": "sequential", "solver.drying_step_h": 0.1, "solver.tolerance": 1e-6,
+              "solver.preconditioner": "jacobi"})
 
 SETTINGS = [
-    ("default: local r2 0.25 h 1e-4", {}),
-    ("local r1", {"solver.local_radius": 1}),
-    ("local r3", {"solver.local_radius": 3}),
-    ("batch", {"solver.fracture": "batch"}),
-    ("sequential 0.25 h", {"solver.fracture": "sequential"}),
-    ("local r2 0.5 h", {"solver.drying_step_h": 0.5}),
-    ("local r2 0.1 h", {"solver.drying_step_h": 0.1}),
-    ("local r2 tol 1e-6", {"solver.tolerance": 1e-6}),
-    ("local relaxation", {"solver.local_relax": True}),
-    ("multigrid", {"solver.preconditioner": "multigrid"}),
-    ("f32 storage", {"solver.tangent_precision": "f32"}),
-    ("multigrid f32", {"solver.preconditioner": "multigrid", "solver.tangent_precision": "f32"}),
+    ("default: sequential 0.1 h multigrid", SEQ_MG),
+    ("local r2 0.25 h 1e-4 (old default)", LOCAL_025),
+    ("local r1", {**LOCAL_025, "solver.local_radius": 1}),
+    ("local r3", {**LOCAL_025, "solver.local_radius": 3}),
+    ("batch", {**LOCAL_025, "solver.fracture": "batch"}),
+    ("sequential 0.25 h", {**LOCAL_025, "solver.fracture": "sequential"}),
+    ("local r2 0.5 h", {**LOCAL_025, "solver.drying_step_h": 0.5}),
+    ("local r2 0.1 h", {**LOCAL_025, "solver.drying_step_h": 0.1}),
+    ("local r2 tol 1e-6", {**LOCAL_025, "solver.tolerance": 1e-6}),
+    ("local relaxation", {**LOCAL_025, "solver.local_relax": True}),
+    ("multigrid", {**LOCAL_025, "solver.preconditioner": "multigrid"}),
+    ("f32 storage", {**LOCAL_025, "solver.tangent_precision": "f32"}),
+    ("multigrid f32", {**LOCAL_025, "solver.preconditioner": "multigrid",
+                       "solver.tangent_precision": "f32"}),
+    ("reference with multigrid", {**REFERENCE[1], "solver.preconditioner": "multigrid"}),
+    ("sequential 0.1 h multigrid 1e-5", {**SEQ_MG, "solver.tolerance": 1e-5}),
+    ("sequential 0.25 h multigrid 1e-6", {**SEQ_MG, "solver.drying_step_h": 0.25,
+                                          "solver.tolerance": 1e-6}),
+    ("local r2 0.1 h multigrid 1e-5", {**LOCAL_025, "solver.drying_step_h": 0.1,
+                                       "solver.tolerance": 1e-5, "solver.preconditioner": "multigrid"}),
+    ("sequential 0.1 h multigrid, local relaxation", {**SEQ_MG, "solver.local_relax": True}),
 ]
 
 FIELDS = ["setting", "changes", "cells", "hours", "wall_s", "first_break_h", "newton", "cg"] + [

@@ -19,9 +19,9 @@ from pathlib import Path
 
 
 def run_cube(n: int, hours: float, check_every: int) -> dict:
-    from tacrack.scenes import get_scene, with_changes
+    from tacrack.scenes import local_cube, with_changes
     from tacrack.simulation import Simulation
-    cfg = with_changes(get_scene("cube", "default"), cell_size=4.0 / n, hours=hours,
+    cfg = with_changes(local_cube("default"), cell_size=4.0 / n, hours=hours,
                        **{"solver.cg_check_every": check_every})
     counts = {"relaxations": 0, "newton": 0, "cg": 0}
 

@@ -18,10 +18,10 @@ import time
 
 
 def measure(cells: int, hours: float) -> dict:
-    from tacrack.scenes import get_scene, with_changes
+    from tacrack.scenes import local_cube, with_changes
     from tacrack.simulation import Simulation
-    Simulation(with_changes(get_scene("cube", "tiny"), hours=12.0, frame_every_h=12.0)).run()  # compile
-    cfg = with_changes(get_scene("cube", "default"), cell_size=4.0 / cells, hours=hours,
+    Simulation(with_changes(local_cube("tiny"), hours=12.0, frame_every_h=12.0)).run()  # compile
+    cfg = with_changes(local_cube("default"), cell_size=4.0 / cells, hours=hours,
                        frame_every_h=hours)
     sim = Simulation(cfg)
     prof = cProfile.Profile()

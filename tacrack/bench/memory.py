@@ -24,10 +24,10 @@ CHILD = r"""
 import gc, json, resource, sys
 import taichi as ti
 ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN, offline_cache=True)
-from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
 from tacrack.simulation import Simulation
 n, hours = int(sys.argv[1]), float(sys.argv[2])
-cfg = with_changes(get_scene("cube", "default"), cell_size=CUBE_SIZE_CM / n, hours=hours,
+cfg = with_changes(local_cube("default"), cell_size=CUBE_SIZE_CM / n, hours=hours,
                    frame_every_h=hours)
 sim = Simulation(cfg)
 sim.run()

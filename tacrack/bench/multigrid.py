@@ -41,10 +41,10 @@ def count_launches():
 def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
     """The cube scene at n cells a side to ``hours`` (``mg``: ``Multigrid`` keyword
     arguments, e.g. growth, max_age, degree_fine)."""
-    from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+    from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
     from tacrack.simulation import Simulation
     from tacrack.solvers import multigrid as MG
-    cfg = with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / n, hours=hours,
+    cfg = with_changes(local_cube("tiny"), cell_size=CUBE_SIZE_CM / n, hours=hours,
                        frame_every_h=hours, **{"solver.preconditioner": preconditioner})
     relaxes = [0]
 

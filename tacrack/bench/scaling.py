@@ -21,9 +21,9 @@ from tacrack.bench import add_size_options, sizes_and_hours
 
 
 def run_one(n: int, hours: float, *, overrides: dict | None = None) -> dict:
-    from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+    from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
     from tacrack.simulation import Simulation
-    cfg = with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / n, hours=hours,
+    cfg = with_changes(local_cube("tiny"), cell_size=CUBE_SIZE_CM / n, hours=hours,
                        frame_every_h=hours, **(overrides or {}))
     relaxes = [0]
 

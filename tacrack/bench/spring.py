@@ -83,12 +83,12 @@ def build_model(n: int, *, seed: int = 0, precision: str = "f64"):
 
     from tacrack.model import build_model as build
     from tacrack.physics.lattice import build_box
-    from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+    from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
     from tacrack.solvers.newton import NewtonPCG, NewtonSettings
     from tacrack.solvers.ops import Mechanics
     from tacrack.state import new_state
 
-    cfg = with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / n)
+    cfg = with_changes(local_cube("tiny"), cell_size=CUBE_SIZE_CM / n)
     lat = build_box(cfg.size, cfg.cell_size, density=cfg.clay.density)
     model = build(lat, cfg)
     state = new_state(model)

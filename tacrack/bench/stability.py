@@ -33,11 +33,11 @@ def _model(state: str, n: int):
     """Kernel launchers (``Mechanics``) over the n^3 cube's model and a state of it."""
     from tacrack.model import build_model
     from tacrack.physics.lattice import build_box
-    from tacrack.scenes import CUBE_SIZE_CM, get_scene, with_changes
+    from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
     from tacrack.solvers.ops import Mechanics
     from tacrack.solvers.static import relax
     from tacrack.state import new_state
-    cfg = with_changes(get_scene("cube", "tiny"), cell_size=CUBE_SIZE_CM / n, gravity=False,
+    cfg = with_changes(local_cube("tiny"), cell_size=CUBE_SIZE_CM / n, gravity=False,
                        **{"drying.threshold_spread": 0.0})
     lat = build_box(cfg.size, cfg.cell_size, density=cfg.clay.density)
     model = build_model(lat, cfg)
@@ -153,13 +153,13 @@ def measure_limit(m, x_eq, dt_crit, steps, lo=0.5, hi=4.0, iters=12, damping=0.0
 
 def drying_runs(hours: float):
     """Adaptive-step and fixed-step dynamic runs of the tiny cube; returns their records."""
-    from tacrack.scenes import get_scene, with_changes
+    from tacrack.scenes import local_cube, with_changes
     from tacrack.simulation import Simulation
     from tacrack.solvers.dynamic import DivergenceError
     out = {}
     for label, adaptive, dtf in (("adaptive dt_factor 0.9", True, 0.9),
                                  ("fixed (wet) dt_factor 0.9", False, 0.9)):
-        cfg = with_changes(get_scene("cube", "tiny"), hours=hours, frame_every_h=1.0,
+        cfg = with_changes(local_cube("tiny"), hours=hours, frame_every_h=1.0,
                            **{"solver.method": "dynamic", "solver.adaptive_step": adaptive,
                               "solver.dt_factor": dtf})
         trace = []

@@ -681,6 +681,13 @@ class Multigrid:
         self.last_stale = False
         return stale
 
+    def forget_history(self):
+        """The next solve rebuilds, as a new hierarchy would (``prepare``): a run resumed from
+        a frame starts with a new hierarchy, so the run that wrote the frame calls this right
+        after writing it (``NewtonPCG.forget_history``), and both go on with the same
+        iterates, byte for byte."""
+        self.last_stale = True
+
     def record(self, iterations: int, eta: float):
         """A PCG solve's iterations at relative tolerance eta (``prepare``'s rule)."""
         self.solves += 1

@@ -259,6 +259,14 @@ class NewtonPCG:
                     break
         return u, int(s[K.CG_ITERS]), bool(s[K.CG_STATE] == 3.0)
 
+    def forget_history(self):
+        """Drop what this solver carries from solve to solve beyond the state (the multigrid
+        hierarchy and its rebuild rule; block-Jacobi carries nothing): what a run resumed from
+        a snapshot would not have. Called after every frame written, so resumed runs repeat
+        the uninterrupted run's iterates."""
+        if self.multigrid is not None:
+            self.multigrid.forget_history()
+
     def _pcg_multigrid(self, rhs, eta: float, damp: float):
         """The PCG with one multigrid V-cycle as z = B r (``tacrack.solvers.multigrid``): the
         device-scalar loop, one launch per iteration, looked at first after the last solve's
