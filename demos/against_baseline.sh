@@ -14,7 +14,7 @@ mkdir -p "$out"
 out=$(cd "$out" && pwd)
 here=$(cd "$(dirname "$0")/.." && pwd)
 # the local policy at 0.25 h, as 39e3899's default (the cube's own default is sequential
-# breaking at 0.1 h with multigrid since: scenes.CUBE_SOLVER); scene PRECONDITIONER EXTRA NAME
+# breaking at 0.1 h with multigrid since: scenes.SEQUENTIAL_SOLVER); scene PRECONDITIONER EXTRA NAME
 scene() { echo "{\"scene\": \"cube\", \"solver.fracture\": \"local\", \"solver.local_radius\": 1, \"solver.drying_step_h\": 0.25, \"solver.preconditioner\": \"$1\"$2}" > "$out/$3.json"; }
 scene jacobi "" jacobi
 scene jacobi ", \"solver.tangent_precision\": \"f32\"" jacobi_f32

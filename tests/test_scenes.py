@@ -107,8 +107,8 @@ def test_tiny_cup_cracks_across_its_rim_and_round_its_floor_not_up_its_wall():
     potters see in a cup left to dry, its rim cracking and its floor cracking at the edge where
     the wall meets it (the base or 'S' cracks of Hamer and Hamer, The Potter's Dictionary of
     Materials and Techniques), while the wall between stays whole. Measured here (tiny, 25 h):
-    146 breaks from 13.5 h, 55 in the rim, 71 at the floor's edge, 16 at the foot, 4 elsewhere;
-    the default preset: 433 from 12.5 h, 186 / 198 / 26 / 23 (README)."""
+    141 breaks from 13.5 h, 52 in the rim, 69 at the floor's edge, 16 at the foot, 4 elsewhere;
+    the default preset: 431 from 12.5 h, 176 / 206 / 25 / 24 (README)."""
     sim = Simulation(get_scene("cup", "tiny"))
     res = sim.run()
     assert 10.0 < res.first_break_h < 20.0  # the skin needs time to dry past its strength
@@ -189,7 +189,7 @@ def test_tiny_dish_breaks_into_polygons():
 
 
 def test_cube_default_matches_the_converged_reference_on_the_tiny_cube():
-    # the cube's default (sequential, 0.1 h, tolerance 1e-4, multigrid: scenes.CUBE_SOLVER)
+    # the cube's default (sequential, 0.1 h, tolerance 1e-4, multigrid: scenes.SEQUENTIAL_SOLVER)
     # was chosen at 24^3 against the chart's converged reference (sequential, 0.1 h,
     # tolerance 1e-6, block-Jacobi: docs/benchmarks.md section 8). On the tiny cube (38
     # breaks) it must break the same springs up to one (Jaccard distance < 1/38); the local

@@ -40,7 +40,7 @@ LOCAL_025 = {"solver.fracture": "local", "solver.local_radius": 2, "solver.dryin
 which the other scenes keep): most points change one thing of it"""
 SEQ_MG = {"solver.fracture": "sequential", "solver.drying_step_h": 0.1, "solver.tolerance": 1e-4,
           "solver.preconditioner": "multigrid"}
-"""the cube's default now (``scenes.CUBE_SOLVER``)"""
+"""the cube's default now (``scenes.SEQUENTIAL_SOLVER``)"""
 
 REFERENCE = ("reference: sequential 0.1 h 1e-6",
              {"solver.fracture": "sequential", "solver.drying_step_h": 0.1, "solver.tolerance": 1e-6,

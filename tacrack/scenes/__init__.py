@@ -30,21 +30,26 @@ PRESETS = ("tiny", "default", "fine")
 
 SOLVER_DEFAULT = SolverConfig(method="static", fracture="local", local_radius=2, drying_step_h=0.25,
                               tolerance=1e-4)
-"""The plate, the layer, the dish and the cup: local breaking (springs broken in one round at
+"""The layer and the dish (diffusion model): local breaking (springs broken in one round at
 least 2 springs apart), 0.25 h steps. Against sequential breaking at the same 0.25 h step it
 kept the 24^3 cube's statistics within 10 % at 17 and 25 h (docs/fracture.md), but against the
 converged reference (sequential, 0.1 h, tolerance 1e-6) it is 16.8 % off at 17 h on the cube
-(25.6 % with seed 1): docs/benchmarks.md, the speed-accuracy chart. The cube no longer uses it
-(``CUBE_SOLVER``); these scenes' figures in the docs were made with it and were not rechecked."""
+(25.6 % with seed 1) and 15.6 % on the cup: docs/benchmarks.md section 8. The cube, plate and
+cup no longer use it (``SEQUENTIAL_SOLVER``); the layer's and dish's figures in the docs were
+made with it and were not checked against a converged reference."""
 
-CUBE_SOLVER = SolverConfig(method="static", fracture="sequential", local_radius=2, drying_step_h=0.1,
-                           tolerance=1e-4, preconditioner="multigrid")
-"""The cube's: the only setting found within 10 % of the converged reference (sequential
-breaking, 0.1 h, tolerance 1e-6) at the default resolution (24^3) in every statistic at 17 and
-25 h (broken springs, top and side cracked fraction and spacing): worst 6.1 % with seed 0 and
-3.3 % with seed 1, where the local policy is 16.8 % / 25.6 % off and sequential breaking at
-0.25 h steps 10.3 % (13.3 % with multigrid at tolerance 1e-6; seed 0). It costs 2.35x the local policy's time (147.9 s against 63.0 s,
-one after the other on this 2-core CPU): docs/benchmarks.md, the speed-accuracy chart."""
+SEQUENTIAL_SOLVER = SolverConfig(method="static", fracture="sequential", local_radius=2,
+                                 drying_step_h=0.1, tolerance=1e-4, preconditioner="multigrid")
+"""The cube's, the plate's and the cup's (the paper's surface model): the only setting found
+within 10 % of the converged reference (sequential breaking, 0.1 h, tolerance 1e-6) at the
+default resolution (24^3 cube) in every statistic at 17 and 25 h (broken springs, top and
+side cracked fraction and spacing): worst 6.1 % with seed 0 and 3.3 % with seed 1, where the
+local policy is 16.8 % / 25.6 % off and sequential breaking at 0.25 h steps 10.3 % (13.3 % with
+multigrid at tolerance 1e-6; seed 0). It costs 2.35x the local policy's time on the cube
+(147.9 s against 63.0 s, one after the other on this 2-core CPU). The default cup: the
+reference's statistics exactly (the local policy: 15.6 % off), 2.0x its time; the default
+plate: within 1.1 % (the local policy 2.5 %, and 3 fragments against the reference's 4),
+1.2x: docs/benchmarks.md section 8."""
 
 CUBE_SIZE_CM = 4.0
 CUBE_CELLS = {"tiny": 8, "default": 24, "fine": 64}
@@ -62,13 +67,13 @@ def cube(preset: str = "default") -> SceneConfig:
         frame_every_h=1.0 if preset != "tiny" else 5.0,
         support=SupportConfig(kind="glued", base_dries=False),
         drying=DryingConfig(stiffness_law="incremental", threshold_spread=0.1),
-        solver=CUBE_SOLVER,
+        solver=SEQUENTIAL_SOLVER,
     )
 
 
 def local_cube(preset: str = "default") -> SceneConfig:
     """The cube with ``SOLVER_DEFAULT`` (local breaking, 0.25 h, Jacobi), its default until the
-    speed-accuracy chart chose ``CUBE_SOLVER``. The benchmarks, the studies behind
+    speed-accuracy chart chose ``SEQUENTIAL_SOLVER``. The benchmarks, the studies behind
     docs/resolution.md and docs/fracture.md, and the tests of the solver machinery run it, so
     the figures they printed stay reproducible; not a scene name of its own (a scene file
     ``{"scene": "cube", "solver.fracture": "local", "solver.drying_step_h": 0.25,
@@ -84,7 +89,7 @@ def plate(preset: str = "default") -> SceneConfig:
         frame_every_h=1.0 if preset != "tiny" else 5.0,
         support=SupportConfig(kind="glued", table_x_max=PLATE_SIZE_CM[0] / 2, base_dries=False),
         drying=DryingConfig(stiffness_law="incremental", threshold_spread=0.1),
-        solver=SOLVER_DEFAULT,
+        solver=SEQUENTIAL_SOLVER,
     )
 
 
@@ -133,7 +138,7 @@ def cup(preset: str = "default") -> SceneConfig:
         geometry=GeometryConfig(kind="bowl", wall=CUP_WALL_CM),
         support=SupportConfig(kind="glued", base_dries=False),
         drying=DryingConfig(stiffness_law="incremental", threshold_spread=0.1),
-        solver=SOLVER_DEFAULT,
+        solver=SEQUENTIAL_SOLVER,
     )
 
 
