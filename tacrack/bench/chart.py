@@ -3,9 +3,9 @@
 Every point is one full run of the default cube (24^3, 25 h, the paper's surface model)
 with its solver settings given in full (most points change one thing of the local policy at
 0.25 h that was the cube's default until this chart chose sequential breaking at 0.1 h); its
-accuracy is measured as crack statistics against a converged reference at the same resolution: sequential breaking (one spring per
-relaxation), a drying step of 0.1 h and a Newton tolerance of 1e-6. At each of the
-paper's stage hours (13, 17, 25 h):
+accuracy is measured as crack statistics against a converged reference at the same
+resolution: sequential breaking (one spring per relaxation), a drying step of 0.1 h and a
+Newton tolerance of 1e-6. At each of the paper's stage hours (13, 17, 25 h):
 
 - broken springs;
 - top-face cracked fraction and crack spacing, and the same for the mean of the four
