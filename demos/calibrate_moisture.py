@@ -175,13 +175,16 @@ def fit(base, h=0.1):
                                evaporation_rate=round(float(x[1]), 3) * 1e-6), v
 
 
-def scan(base, h=0.2):
+SCAN_LAWS = [(1e-4, 0.0), (1e-4, 1.3), (1e-4, 2.3), (1e-4, 3.0), (1e-4, 4.0),
+             (5e-5, 0.0), (3e-5, 0.0), (2e-5, 0.0), (1e-5, 0.0)]
+
+
+def scan(base, h=0.2, laws=SCAN_LAWS):
     """For several diffusivity laws, refit E alone (golden section) on the quarter plate
     at cell h and print the RMS: which D laws the plate's A(t) can tell apart."""
     print(f"scan: E refitted per law, quarter plate h = {h}")
     print(f"{'D_wet':>8s} {'beta':>5s} {'D(0)':>8s} {'E':>9s} {'RMS':>8s}")
-    for d_wet, beta in [(1e-4, 0.0), (1e-4, 1.3), (1e-4, 2.3), (1e-4, 3.0), (1e-4, 4.0),
-                        (5e-5, 0.0), (3e-5, 0.0), (2e-5, 0.0), (1e-5, 0.0)]:
+    for d_wet, beta in laws:
         law = dataclasses.replace(base, diffusivity_wet=d_wet, diffusivity_decay=beta)
 
         def f(e):
@@ -200,7 +203,8 @@ def scan(base, h=0.2):
                 b = lo + g * (hi - lo)
                 fb = f(b)
         e, v = (a, fa) if fa < fb else (b, fb)
-        print(f"{d_wet:8.1e} {beta:5.2f} {float(law.diffusivity(0.0)):8.2e} {e * 1e-6:9.3e} {v:8.5f}")
+        print(f"{d_wet:8.2e} {beta:5.2f} {float(law.diffusivity(0.0)):8.2e} {e * 1e-6:9.4e} {v:8.5f}",
+              flush=True)
 
 
 def check(params):
@@ -273,7 +277,18 @@ def main(argv=None):
     ap.add_argument("--fit", action="store_true", help="refit beta and E on the h = 0.1 quarter plate first")
     ap.add_argument("--cost", action="store_true", help="only time moisture steps on a 24^3 cube")
     ap.add_argument("--scan", action="store_true", help="only refit E for several D laws (h = 0.2 quarter)")
+    ap.add_argument("--law", action="append", default=[], metavar="D_WET,BETA",
+                    help="with --scan: scan these laws instead (repeatable), e.g. --law 1.05e-5,0")
     args = ap.parse_args(argv)
+    laws = []
+    for text in args.law:
+        try:
+            d_wet, beta = (float(v) for v in text.split(","))
+        except ValueError:
+            ap.error(f"--law {text!r}: expected D_WET,BETA, e.g. 1.05e-5,0")
+        if not (d_wet > 0 and beta >= 0):
+            ap.error(f"--law {text!r}: D_WET must be > 0 and BETA >= 0")
+        laws.append((d_wet, beta))
     ti.init(arch=ti.cpu, default_fp=ti.f64, random_seed=0, offline_cache=True, log_level=ti.WARN)
     from tacrack.physics.moisture import MoistureParams
     params = MoistureParams()
@@ -281,7 +296,7 @@ def main(argv=None):
         cost(params)
         return
     if args.scan:
-        scan(params)
+        scan(params, laws=laws or SCAN_LAWS)
         return
     if args.fit:
         params, v = fit(params)

@@ -3,7 +3,7 @@ appends it to OUT/results.jsonl).
 
     python demos/crack_study.py plate H [H ...]                  # the paper's shrink plate: length vs A(t)
     python demos/crack_study.py layer MODEL SCALING T H L HOURS STEP [POLICY] [KEY=VALUE ...]
-    python demos/crack_study.py cube MODEL SCALING N [HOURS] [POLICY] [RADIUS]
+    python demos/crack_study.py cube MODEL SCALING N [HOURS] [POLICY] [RADIUS] [KEY=VALUE ...]
     python demos/crack_study.py stats FOLDER [FOLDER ...]        # face statistics of saved runs
     python demos/crack_study.py map OUT.png FOLDER [FOLDER ...]  # top-face crack traces, last frame
 
@@ -193,10 +193,11 @@ def main(argv=None) -> int:
         cfg = with_changes(local_cube("tiny"), cell_size=4.0 / n, hours=hours,
                            frame_every_h=1.0,
                            **{"drying.model": model, "drying.threshold_scaling": scaling,
-                              "solver.fracture": policy, "solver.local_radius": radius})
-        folder = OUT / f"cube_{model}_{scaling}_{policy}{radius}_n{n}"
+                              "solver.fracture": policy, "solver.local_radius": radius,
+                              **extra})
+        folder = OUT / f"cube_{model}_{scaling}_{policy}{radius}_n{n}{tag}"
         _record(_run(cfg, folder, study="cube", model=model, scaling=scaling, policy=policy,
-                     radius=radius, n=n, h=4.0 / n, hours=hours))
+                     radius=radius, n=n, h=4.0 / n, hours=hours, **extra))
     else:
         print(f"crack_study: unknown study {cmd!r}; see --help", file=sys.stderr)
         return 2
