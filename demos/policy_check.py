@@ -13,12 +13,12 @@ deepest crack below the top face:
 
 ``run`` simulates the scene with one named setting (``default``: the scene as it is;
 ``reference``: sequential breaking, 0.1 h drying step, tolerance 1e-6, multigrid, as the
-chart's reference; ``sequential``: ``scenes.SEQUENTIAL_SOLVER``; ``sequential-local``: the same with
-``solver.local_relax``; ``local-0.1h`` and ``local-r4``: the local
+chart's reference; ``sequential``: ``scenes.SEQUENTIAL_SOLVER``; ``sequential-jacobi``: the same
+with block-Jacobi; ``sequential-local``: with ``solver.local_relax``; ``local-0.1h`` and ``local-r4``: the local
 policy with a 0.1 h step or radius 4) and appends a row of
 statistics at 13, 17 and 25 h (those up to the run's end) to
 ``out/policy/SCENE_PRESET[_TAG].jsonl``; ``compare`` prints each setting's relative
-differences from the reference and its worst one over 17 and 25 h. ``--set`` changes a
+differences from the reference (or from ``--against SETTING``) and its worst one over 17 and 25 h. ``--set`` changes a
 field for every setting of a comparison (give the same ``--set`` and ``--tag`` to each run),
 e.g. ``--set size=[4,4,0.5] --tag 4cm``: a smaller layer at the default cell size, where a
 sequential reference of the whole default layer (tens of thousands of breaks, each relaxing
@@ -47,6 +47,8 @@ SETTINGS = {
                   "solver.tolerance": 1e-6, "solver.preconditioner": "multigrid"},
     "sequential": {"solver.fracture": "sequential", "solver.drying_step_h": 0.1,
                    "solver.tolerance": 1e-4, "solver.preconditioner": "multigrid"},
+    "sequential-jacobi": {"solver.fracture": "sequential", "solver.drying_step_h": 0.1,
+                          "solver.tolerance": 1e-4, "solver.preconditioner": "jacobi"},
     "sequential-local": {"solver.fracture": "sequential", "solver.drying_step_h": 0.1,
                          "solver.tolerance": 1e-4, "solver.preconditioner": "multigrid",
                          "solver.local_relax": True},
@@ -119,17 +121,18 @@ def relative(a: float, b: float) -> float:
     return abs(a - b) / abs(b) if b else (0.0 if a == 0 else math.inf)
 
 
-def compare(scene: str, preset: str, tag: str = "") -> int:
+def compare(scene: str, preset: str, tag: str = "", against: str = "reference") -> int:
     path = out_path(scene, preset, tag)
     rows = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
     latest = {r["setting"]: r for r in rows}
-    if "reference" not in latest:
-        print(f"error: no reference run in {path} (run: python demos/policy_check.py run "
-              f"{scene} reference --preset {preset})", file=sys.stderr)
+    if against not in latest:
+        print(f"error: no {against} run in {path} (run: python demos/policy_check.py run "
+              f"{scene} {against} --preset {preset})", file=sys.stderr)
         return 2
-    ref = latest["reference"]
-    print(f"{scene} ({preset}{', ' + tag if tag else ''}; size {ref['size']}, h {ref['cell_size']}), against the reference "
-          f"(wall {ref['wall_s']} s, first break {ref['first_break_h']} h)")
+    ref = latest[against]
+    label = f"{preset}, {tag}" if tag else preset
+    print(f"{scene} ({label}; size {ref['size']}, h {ref['cell_size']}), against the {against} "
+          f"run (wall {ref['wall_s']} s, first break {ref['first_break_h']} h)")
     for name, row in latest.items():
         errs = {f"{s}_{int(t)}": relative(float(row[f"{s}_{int(t)}"]), float(ref[f"{s}_{int(t)}"]))
                 for t in JUDGED for s in STATS if f"{s}_{int(t)}" in row and f"{s}_{int(t)}" in ref}
@@ -160,9 +163,11 @@ def main(argv=None) -> int:
     c.add_argument("scene")
     c.add_argument("--preset", default="default")
     c.add_argument("--tag", default="")
+    c.add_argument("--against", default="reference", choices=list(SETTINGS),
+                   help="the run the others are measured from (default: reference)")
     args = ap.parse_args(argv)
     if args.cmd == "compare":
-        return compare(args.scene, args.preset, args.tag)
+        return compare(args.scene, args.preset, args.tag, args.against)
     extra = {}
     for item in args.set:
         key, sep, text = item.partition("=")
