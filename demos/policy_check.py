@@ -131,7 +131,7 @@ def compare(scene: str, preset: str, tag: str = "", against: str = "reference") 
         return 2
     ref = latest[against]
     label = f"{preset}, {tag}" if tag else preset
-    print(f"{scene} ({label}; size {ref['size']}, h {ref['cell_size']}), against the {against} "
+    print(f"{scene} ({label}; size {ref.get('size', '?')}, h {ref.get('cell_size', '?')}), against the {against} "
           f"run (wall {ref['wall_s']} s, first break {ref['first_break_h']} h)")
     for name, row in latest.items():
         errs = {f"{s}_{int(t)}": relative(float(row[f"{s}_{int(t)}"]), float(ref[f"{s}_{int(t)}"]))

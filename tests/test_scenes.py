@@ -188,6 +188,33 @@ def test_tiny_dish_breaks_into_polygons():
     assert thickness <= side <= 10 * thickness, side
 
 
+def test_layer_default_matches_the_converged_reference_on_the_tiny_layer():
+    # the layer's default (sequential, 0.1 h, tolerance 1e-4, block-Jacobi:
+    # scenes.SEQUENTIAL_JACOBI_SOLVER) was chosen at the layer's cell size against the converged
+    # reference (sequential, 0.1 h, tolerance 1e-6: docs/benchmarks.md section 8; with multigrid
+    # instead of Jacobi the reference breaks exactly the same springs). On the tiny layer (659
+    # breaks at 25 h) it must break nearly the same springs: Jaccard distance under 0.01, a
+    # handful of springs the looser tolerance may flip (measured: 0.0015, one spring); the
+    # local policy at 0.25 h it replaced breaks as many springs (655) but mostly other ones
+    # (distance 0.61), so this can fail
+    from tacrack.scenes import with_changes
+
+    def broken(cfg):
+        sim = Simulation(cfg)
+        sim.run()
+        return sim.state.spring_broken.copy()
+
+    def distance(a, b):
+        return 1.0 - (a & b).sum() / (a | b).sum()
+
+    cfg = get_scene("layer", "tiny")
+    assert cfg.solver.fracture == "sequential" and cfg.solver.drying_step_h == 0.1
+    ours = broken(cfg)
+    ref = broken(with_changes(cfg, **{"solver.tolerance": 1e-6}))
+    assert ref.sum() > 500
+    assert distance(ours, ref) < 0.01
+
+
 def test_cube_default_matches_the_converged_reference_on_the_tiny_cube():
     # the cube's default (sequential, 0.1 h, tolerance 1e-4, multigrid: scenes.SEQUENTIAL_SOLVER)
     # was chosen at 24^3 against the chart's converged reference (sequential, 0.1 h,

@@ -9,12 +9,15 @@ import numpy as np
 import pytest
 
 from tacrack.physics import supports
-from tacrack.scenes import get_scene, with_changes
+from tacrack.scenes import SOLVER_DEFAULT, get_scene, with_changes
 from tacrack.simulation import Simulation
 
 
 def _layer(tau: float, hours: float = 22.0):
+    # the local policy these tests were written with (the layer breaks sequentially now);
+    # what they check, the anchors' force law and caps, does not depend on the policy
     return with_changes(get_scene("layer", "tiny"), size=(2.0, 2.0, 0.5), hours=hours,
+                        solver=SOLVER_DEFAULT,
                         **{"support.kind": "resting", "support.base_shear_strength": tau})
 
 

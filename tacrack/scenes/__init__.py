@@ -30,13 +30,13 @@ PRESETS = ("tiny", "default", "fine")
 
 SOLVER_DEFAULT = SolverConfig(method="static", fracture="local", local_radius=2, drying_step_h=0.25,
                               tolerance=1e-4)
-"""The layer and the dish (diffusion model): local breaking (springs broken in one round at
-least 2 springs apart), 0.25 h steps. Against sequential breaking at the same 0.25 h step it
-kept the 24^3 cube's statistics within 10 % at 17 and 25 h (docs/fracture.md), but against the
-converged reference (sequential, 0.1 h, tolerance 1e-6) it is 16.8 % off at 17 h on the cube
-(25.6 % with seed 1) and 15.6 % on the cup: docs/benchmarks.md section 8. The cube, plate and
-cup no longer use it (``SEQUENTIAL_SOLVER``); the layer's and dish's figures in the docs were
-made with it and were not checked against a converged reference."""
+"""The dish's (diffusion model): local breaking (springs broken in one round at least 2 springs
+apart), 0.25 h steps. Against sequential breaking at the same 0.25 h step it kept the 24^3
+cube's statistics within 10 % at 17 and 25 h (docs/fracture.md), but against the converged
+reference (sequential, 0.1 h, tolerance 1e-6) it is 16.8 % off at 17 h on the cube (25.6 % with
+seed 1), 15.6 % on the cup and 19.5 % on the layer: docs/benchmarks.md section 8. On the dish
+it stays within 10 %, narrowly: 8.8 % from the reference at the tiny preset, 9.4 % from
+sequential breaking at the default one. The cube, plate, cup and layer no longer use it."""
 
 SEQUENTIAL_SOLVER = SolverConfig(method="static", fracture="sequential", local_radius=2,
                                  drying_step_h=0.1, tolerance=1e-4, preconditioner="multigrid")
@@ -50,6 +50,14 @@ multigrid at tolerance 1e-6; seed 0). It costs 2.35x the local policy's time on 
 reference's statistics exactly (the local policy: 15.6 % off), 2.0x its time; the default
 plate: within 1.1 % (the local policy 2.5 %, and 3 fragments against the reference's 4),
 1.2x: docs/benchmarks.md section 8."""
+
+SEQUENTIAL_JACOBI_SOLVER = dataclasses.replace(SEQUENTIAL_SOLVER, preconditioner="jacobi")
+"""The layer's (diffusion model): sequential breaking, 0.1 h, tolerance 1e-4, block-Jacobi. At
+the layer's cell size (h = 0.125) the local policy is 19.5 % / 10.1 % off the converged
+reference (two seeds, 4 x 4 cm; 19.1 % from sequential breaking on the default 8 x 8 cm
+layer), sequential breaking within 4.9 % / 4.2 % with multigrid and 2.7 % with block-Jacobi,
+which is the cheaper of the two on a thin layer glued to its floor (every node is within
+four cells of the floor, so Jacobi's CG needs few iterations): docs/benchmarks.md section 8."""
 
 CUBE_SIZE_CM = 4.0
 CUBE_CELLS = {"tiny": 8, "default": 24, "fine": 64}
@@ -114,7 +122,7 @@ def layer(preset: str = "default") -> SceneConfig:
         support=SupportConfig(kind="glued", base_dries=False),
         drying=DryingConfig(stiffness_law="incremental", threshold_spread=0.1, hold_sides=True,
                             model="diffusion", threshold_scaling="gauge", spread_length=0.4),
-        solver=SOLVER_DEFAULT,
+        solver=SEQUENTIAL_JACOBI_SOLVER,
     )
 
 
@@ -148,16 +156,17 @@ underneath, its free rim relieving too much of it; 8 cm makes the polygons at h 
 
 
 def dish(preset: str = "default") -> SceneConfig:
-    """Mud in a round dish, 8 cm across: the layer scene's clay, thickness, cell sizes, drying
-    (diffusion, gauge threshold) and solver, on a disc (geometry 'cylinder') glued to the
-    dish's floor. The rim is free: the mud pulls away from the dish's wall, as in a real
+    """Mud in a round dish, 8 cm across: the layer scene's clay, thickness, cell sizes and
+    drying (diffusion, gauge threshold), on a disc (geometry 'cylinder') glued to the dish's
+    floor, broken by the local policy (``SOLVER_DEFAULT``: within 10 % of sequential breaking
+    here, at 6x less time). The rim is free: the mud pulls away from the dish's wall, as in a real
     dish (the layer scene's held sides stand for a layer without edges). Cracks start at the
     rim from about 12 h, run in and join into polygons a few thicknesses across by 17 h."""
     base = layer(preset)
     return dataclasses.replace(
         base, name="dish", size=(DISH_DIAMETER_CM, DISH_DIAMETER_CM, LAYER_THICKNESS_CM),
         geometry=GeometryConfig(kind="cylinder"),
-        drying=dataclasses.replace(base.drying, hold_sides=False)).validate()
+        drying=dataclasses.replace(base.drying, hold_sides=False), solver=SOLVER_DEFAULT).validate()
 
 
 SCENES = {"cube": cube, "plate": plate, "layer": layer, "cup": cup, "dish": dish}
