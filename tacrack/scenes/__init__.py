@@ -57,7 +57,9 @@ the layer's cell size (h = 0.125) the local policy is 19.5 % / 10.1 % off the co
 reference (two seeds, 4 x 4 cm; 19.1 % from sequential breaking on the default 8 x 8 cm
 layer), sequential breaking within 4.9 % / 4.2 % with multigrid and 2.7 % with block-Jacobi,
 which is the cheaper of the two on a thin layer glued to its floor (every node is within
-four cells of the floor, so Jacobi's CG needs few iterations): docs/benchmarks.md section 8."""
+four cells of the floor, so Jacobi's CG needs few iterations): docs/benchmarks.md section 8.
+It costs 7.0x the local policy's time on the default layer (794.5 against 113.6 s, one after the
+other on this 2-core CPU)."""
 
 CUBE_SIZE_CM = 4.0
 CUBE_CELLS = {"tiny": 8, "default": 24, "fine": 64}
@@ -114,7 +116,8 @@ def layer(preset: str = "default") -> SceneConfig:
     the paper's cell (0.4 cm: ``drying.spread_length``), so its crack spacing converges under
     refinement (docs/fracture.md: the surface model's one-cell skin makes no sense for a
     layer whose whole depth dries; the cube and the plate keep the paper's surface model,
-    which reproduces its figures)."""
+    which reproduces its figures). It breaks sequentially (``SEQUENTIAL_JACOBI_SOLVER``): the
+    local policy was 19.5 % off a converged reference at this cell size."""
     side, h = LAYER_SIDE_CM[preset], LAYER_CELL_CM[preset]
     return SceneConfig(
         name="layer", size=(side, side, LAYER_THICKNESS_CM), cell_size=h, hours=25.0,
