@@ -33,7 +33,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 HERE = Path(__file__).resolve().parent
 STAGES = (13.0, 17.0, 25.0)
@@ -64,15 +63,12 @@ STATS = ("broken", "top_frac", "top_spacing", "top_spacing_merged", "deepest")
 
 def statistics(lattice, breaks, hours_at) -> dict:
     """The top face's statistics of the broken set at each hour, from the break events."""
-    from tacrack.analysis import deepest_crack, face_stats
+    from tacrack.analysis import broken_by, deepest_crack, face_stats
     xr, sn, h = lattice.node_position, lattice.spring_nodes, lattice.cell_size
     top = float(xr[:, 2].max())
     out = {}
     for t in hours_at:
-        broken = np.zeros(len(sn), dtype=bool)
-        for ev in breaks:
-            if ev.time_h <= t + 1e-9:
-                broken[ev.springs] = True
+        broken = broken_by(breaks, len(sn), t)
         k = int(t)
         grid = face_stats(xr, sn, broken, h, 2, top)
         merged = face_stats(xr, sn, broken, h, 2, top, merge_cm=MERGE_CM)

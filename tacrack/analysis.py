@@ -144,6 +144,16 @@ class FaceStats:
     crossings: int
 
 
+def broken_by(breaks, spring_count: int, time_h: float) -> np.ndarray:
+    """Bool mask (spring_count,) of the springs broken at or before ``time_h``, from a run's
+    break events (``RunResult.breaks``: objects with ``time_h`` and ``springs``)."""
+    broken = np.zeros(spring_count, dtype=bool)
+    for ev in breaks:
+        if ev.time_h <= time_h + 1e-9:
+            broken[ev.springs] = True
+    return broken
+
+
 def face_stats(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
                cell_size: float, axis: int, value: float, merge_cm: float = 0.0) -> FaceStats:
     """Crack statistics of one plane face (x[axis] = value) of a box body. A crack that

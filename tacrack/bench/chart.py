@@ -28,7 +28,6 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
 
 STAGES = (13.0, 17.0, 25.0)
 JUDGED = (17.0, 25.0)
@@ -76,14 +75,11 @@ FIELDS = ["setting", "changes", "cells", "hours", "wall_s", "first_break_h", "ne
 
 def statistics(lattice, breaks, hours_at) -> dict:
     """Face statistics of the broken set at each hour (from the run's break events)."""
-    from tacrack.analysis import box_face_stats
+    from tacrack.analysis import box_face_stats, broken_by
     xr, sn, h = lattice.node_position, lattice.spring_nodes, lattice.cell_size
     out = {}
     for t in hours_at:
-        broken = np.zeros(len(sn), dtype=bool)
-        for ev in breaks:
-            if ev.time_h <= t + 1e-9:
-                broken[ev.springs] = True
+        broken = broken_by(breaks, len(sn), t)
         out[f"broken_{int(t)}"] = int(broken.sum())
         out.update({f"{k}_{int(t)}": v for k, v in box_face_stats(xr, sn, broken, h).items()})
     return out
