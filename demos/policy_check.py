@@ -9,19 +9,19 @@ deepest crack below the top face:
 
     python demos/policy_check.py run SCENE SETTING [--preset P] [--hours H] [--threads N]
                                      [--set FIELD=JSON ...] [--tag TAG]
-    python demos/policy_check.py compare SCENE [--preset P] [--tag TAG]
+    python demos/policy_check.py compare SCENE [--preset P] [--tag TAG] [--against SETTING]
 
 ``run`` simulates the scene with one named setting (``default``: the scene as it is;
 ``reference``: sequential breaking, 0.1 h drying step, tolerance 1e-6, multigrid, as the
-chart's reference; ``sequential``: ``scenes.SEQUENTIAL_SOLVER``; ``sequential-jacobi``: the same
-with block-Jacobi; ``sequential-local``: with ``solver.local_relax``; ``local-0.1h`` and ``local-r4``: the local
-policy with a 0.1 h step or radius 4) and appends a row of
-statistics at 13, 17 and 25 h (those up to the run's end) to
-``out/policy/SCENE_PRESET[_TAG].jsonl``; ``compare`` prints each setting's relative
-differences from the reference (or from ``--against SETTING``) and its worst one over 17 and 25 h. ``--set`` changes a
-field for every setting of a comparison (give the same ``--set`` and ``--tag`` to each run),
+chart's reference; ``sequential``: ``scenes.SEQUENTIAL_SOLVER``; ``sequential-jacobi``: the
+same with block-Jacobi; ``sequential-local``: with ``solver.local_relax``; ``local-0.1h`` and
+``local-r4``: the local policy with a 0.1 h step or radius 4) and appends a row of statistics
+at 13, 17 and 25 h (those up to the run's end) to ``out/policy/SCENE_PRESET[_TAG].jsonl``;
+``compare`` prints each setting's relative differences from the reference (or from
+``--against SETTING``) and its worst one over 17 and 25 h. ``--set`` changes a field for every
+setting of a comparison (give the same ``--set`` and ``--tag`` to each run),
 e.g. ``--set size=[4,4,0.5] --tag 4cm``: a smaller layer at the default cell size, where a
-sequential reference of the whole default layer (tens of thousands of breaks, each relaxing
+sequential reference of the whole default layer (15,000 breaks, each relaxing
 the whole lattice) does not fit a session.
 """
 from __future__ import annotations
@@ -127,8 +127,9 @@ def compare(scene: str, preset: str, tag: str = "", against: str = "reference") 
         return 2
     ref = latest[against]
     label = f"{preset}, {tag}" if tag else preset
-    print(f"{scene} ({label}; size {ref.get('size', '?')}, h {ref.get('cell_size', '?')}), against the {against} "
-          f"run (wall {ref['wall_s']} s, first break {ref['first_break_h']} h)")
+    size, h = ref.get("size", "?"), ref.get("cell_size", "?")
+    print(f"{scene} ({label}; size {size}, h {h}), against the {against} run "
+          f"(wall {ref['wall_s']} s, first break {ref['first_break_h']} h)")
     for name, row in latest.items():
         errs = {f"{s}_{int(t)}": relative(float(row[f"{s}_{int(t)}"]), float(ref[f"{s}_{int(t)}"]))
                 for t in JUDGED for s in STATS if f"{s}_{int(t)}" in row and f"{s}_{int(t)}" in ref}

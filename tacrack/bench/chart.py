@@ -28,7 +28,6 @@ import math
 import time
 from pathlib import Path
 
-
 STAGES = (13.0, 17.0, 25.0)
 JUDGED = (17.0, 25.0)
 STATS = ("broken", "top_frac", "top_spacing", "side_frac", "side_spacing")

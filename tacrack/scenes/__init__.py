@@ -162,8 +162,8 @@ def dish(preset: str = "default") -> SceneConfig:
     """Mud in a round dish, 8 cm across: the layer scene's clay, thickness, cell sizes and
     drying (diffusion, gauge threshold), on a disc (geometry 'cylinder') glued to the dish's
     floor, broken by the local policy (``SOLVER_DEFAULT``: within 10 % of sequential breaking
-    here, at 6x less time). The rim is free: the mud pulls away from the dish's wall, as in a real
-    dish (the layer scene's held sides stand for a layer without edges). Cracks start at the
+    here, at 6x less time). The rim is free: the mud pulls away from the dish's wall, as in a
+    real dish (the layer scene's held sides stand for a layer without edges). Cracks start at the
     rim from about 12 h, run in and join into polygons a few thicknesses across by 17 h."""
     base = layer(preset)
     return dataclasses.replace(
