@@ -12,9 +12,9 @@ deepest crack below the top face:
     python demos/policy_check.py compare SCENE [--preset P] [--tag TAG] [--against SETTING]
 
 ``run`` simulates the scene with one named setting (``default``: the scene as it is;
-``reference``: sequential breaking, 0.1 h drying step, tolerance 1e-6, multigrid, as the
-chart's reference; ``sequential``: ``scenes.SEQUENTIAL_SOLVER``; ``sequential-jacobi``: the
-same with block-Jacobi; ``sequential-local``: with ``solver.local_relax``; ``local-0.1h`` and
+``reference``: sequential breaking, 0.1 h drying step, tolerance 1e-6, multigrid: the
+chart's reference with multigrid; ``sequential``: ``scenes.SEQUENTIAL_SOLVER``;
+``sequential-jacobi``: the same with block-Jacobi; ``sequential-local``: with ``solver.local_relax``; ``local-0.1h`` and
 ``local-r4``: the local policy with a 0.1 h step or radius 4) and appends a row of statistics
 at 13, 17 and 25 h (those up to the run's end) to ``out/policy/SCENE_PRESET[_TAG].jsonl``;
 ``compare`` prints each setting's relative differences from the reference (or from
@@ -33,6 +33,8 @@ import sys
 import time
 from pathlib import Path
 
+from tacrack.bench.chart import LOCAL_025, SEQ_MG
+
 
 HERE = Path(__file__).resolve().parent
 STAGES = (13.0, 17.0, 25.0)
@@ -42,22 +44,16 @@ MERGE_CM = 0.25
 
 SETTINGS = {
     "default": {},
-    "reference": {"solver.fracture": "sequential", "solver.drying_step_h": 0.1,
-                  "solver.tolerance": 1e-6, "solver.preconditioner": "multigrid"},
-    "sequential": {"solver.fracture": "sequential", "solver.drying_step_h": 0.1,
-                   "solver.tolerance": 1e-4, "solver.preconditioner": "multigrid"},
-    "sequential-jacobi": {"solver.fracture": "sequential", "solver.drying_step_h": 0.1,
-                          "solver.tolerance": 1e-4, "solver.preconditioner": "jacobi"},
-    "sequential-local": {"solver.fracture": "sequential", "solver.drying_step_h": 0.1,
-                         "solver.tolerance": 1e-4, "solver.preconditioner": "multigrid",
-                         "solver.local_relax": True},
-    "local-0.1h": {"solver.fracture": "local", "solver.local_radius": 2,
-                   "solver.drying_step_h": 0.1, "solver.tolerance": 1e-4,
-                   "solver.preconditioner": "jacobi"},
-    "local-r4": {"solver.fracture": "local", "solver.local_radius": 4,
-                 "solver.drying_step_h": 0.25, "solver.tolerance": 1e-4,
-                 "solver.preconditioner": "jacobi"},
+    "reference": {**SEQ_MG, "solver.tolerance": 1e-6},
+    "sequential": SEQ_MG,
+    "sequential-jacobi": {**SEQ_MG, "solver.preconditioner": "jacobi"},
+    "sequential-local": {**SEQ_MG, "solver.local_relax": True},
+    "local-0.1h": {**LOCAL_025, "solver.drying_step_h": 0.1},
+    "local-r4": {**LOCAL_025, "solver.local_radius": 4},
 }
+"""each setting in full (from the chart's points, so a label keeps its meaning if a scene's
+default changes): the reference is the chart's with multigrid instead of block-Jacobi, which
+on the 24^3 cube gives the Jacobi reference's statistics exactly"""
 STATS = ("broken", "top_frac", "top_spacing", "top_spacing_merged", "deepest")
 
 

@@ -188,6 +188,18 @@ def test_tiny_dish_breaks_into_polygons():
     assert thickness <= side <= 10 * thickness, side
 
 
+def _broken_springs(cfg):
+    """The springs a whole run of ``cfg`` has broken (bool per spring)."""
+    sim = Simulation(cfg)
+    sim.run()
+    return sim.state.spring_broken.copy()
+
+
+def _jaccard_distance(a, b):
+    """1 - |a & b| / |a | b| of two broken sets: 0 the same springs, 1 none shared."""
+    return 1.0 - (a & b).sum() / (a | b).sum()
+
+
 def test_layer_default_matches_the_converged_reference_on_the_tiny_layer():
     # the layer's default (sequential, 0.1 h, tolerance 1e-4, block-Jacobi:
     # scenes.SEQUENTIAL_JACOBI_SOLVER) was chosen at the layer's cell size against the converged
@@ -198,21 +210,12 @@ def test_layer_default_matches_the_converged_reference_on_the_tiny_layer():
     # local policy at 0.25 h it replaced breaks as many springs (655) but mostly other ones
     # (distance 0.61), so this can fail
     from tacrack.scenes import with_changes
-
-    def broken(cfg):
-        sim = Simulation(cfg)
-        sim.run()
-        return sim.state.spring_broken.copy()
-
-    def distance(a, b):
-        return 1.0 - (a & b).sum() / (a | b).sum()
-
     cfg = get_scene("layer", "tiny")
     assert cfg.solver.fracture == "sequential" and cfg.solver.drying_step_h == 0.1
-    ours = broken(cfg)
-    ref = broken(with_changes(cfg, **{"solver.tolerance": 1e-6}))
+    ours = _broken_springs(cfg)
+    ref = _broken_springs(with_changes(cfg, **{"solver.tolerance": 1e-6}))
     assert ref.sum() > 500
-    assert distance(ours, ref) < 0.01
+    assert _jaccard_distance(ours, ref) < 0.01
 
 
 def test_cube_default_matches_the_converged_reference_on_the_tiny_cube():
@@ -222,15 +225,9 @@ def test_cube_default_matches_the_converged_reference_on_the_tiny_cube():
     # breaks) it must break the same springs up to one (Jaccard distance < 1/38); the local
     # policy at 0.25 h it replaced differs by two (0.053), so this can fail
     from tacrack.scenes import with_changes
-
-    def broken(cfg):
-        sim = Simulation(cfg)
-        sim.run()
-        return sim.state.spring_broken.copy()
-
     cfg = get_scene("cube", "tiny")
     assert cfg.solver.fracture == "sequential" and cfg.solver.drying_step_h == 0.1
-    ours = broken(cfg)
-    ref = broken(with_changes(cfg, **{"solver.tolerance": 1e-6, "solver.preconditioner": "jacobi"}))
-    jaccard = 1.0 - (ours & ref).sum() / (ours | ref).sum()
-    assert ref.sum() > 20 and jaccard < 1.0 / ref.sum()
+    ours = _broken_springs(cfg)
+    ref = _broken_springs(with_changes(cfg, **{"solver.tolerance": 1e-6,
+                                               "solver.preconditioner": "jacobi"}))
+    assert ref.sum() > 20 and _jaccard_distance(ours, ref) < 1.0 / ref.sum()
