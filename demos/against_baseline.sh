@@ -4,8 +4,9 @@
 #   git worktree add /tmp/base 39e3899
 #   demos/against_baseline.sh /tmp/base 32 [OUT]
 # Runs the old code's default cube (local radius 1 then), then today's with radius 1: Jacobi,
-# Jacobi + f32 storage, multigrid, multigrid + f32 storage. Prints wall seconds and the
-# load average after each run. Run it on an otherwise idle machine.
+# Jacobi + f32 storage, multigrid, multigrid + f32 storage, the additive multigrid cycle
+# (ROWS="multigrid additive" picks some of them). Prints wall seconds and the load average
+# after each run. Run it on an otherwise idle machine.
 set -euo pipefail
 base=$(cd "${1:?usage: against_baseline.sh WORKTREE CELLS [OUT]}" && pwd)
 cells=${2:?usage: against_baseline.sh WORKTREE CELLS [OUT]}
@@ -20,6 +21,7 @@ scene jacobi "" jacobi
 scene jacobi ", \"solver.tangent_precision\": \"f32\"" jacobi_f32
 scene multigrid "" multigrid
 scene multigrid ", \"solver.tangent_precision\": \"f32\"" multigrid_f32
+scene multigrid ", \"solver.multigrid_cycle\": \"additive\"" additive
 timed() {
     local label=$1; shift
     local t0 t1
@@ -32,7 +34,7 @@ timed() {
 rm -rf "$out/baseline"
 timed baseline env -C "$base" PYTHONPATH="$base" python -m tacrack.demo cube --cells "$cells" \
     --no-render --out "$out/baseline"
-for s in jacobi jacobi_f32 multigrid multigrid_f32; do
+for s in ${ROWS:-jacobi jacobi_f32 multigrid multigrid_f32 additive}; do
     timed "$s" env -C "$here" python -m tacrack.demo "$out/$s.json" --cells "$cells" --no-render \
         --out "$out/$s" --overwrite
 done

@@ -177,6 +177,12 @@ class SolverConfig:
     block-Jacobi sweep before and after), the whole PCG iteration one kernel launch, its
     hierarchy rebuilt only when a solve's iterations grow past the rate after the last rebuild
     (tacrack.solvers.multigrid, docs/benchmarks.md section 7)"""
+    multigrid_cycle: str = "v"
+    """with preconditioner 'multigrid': 'v', the multiplicative V-cycle above; 'additive': the
+    finest level additive (z = c D^-1 r + P0 B1 P0^T r, B1 the V-cycle of the coarse levels,
+    5x5x5 first aggregates): no pass over the springs inside the cycle, so a PCG iteration
+    costs about a block-Jacobi one, for about twice the V-cycle's iterations
+    (docs/benchmarks.md section 7, 'The additive cycle')"""
     tangent_precision: str = "f64"
     """storage of what the tangent product streams: each spring's direction and tangent
     coefficients and the block-Jacobi blocks. 'f32' halves those bytes; every sum, the
@@ -351,6 +357,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "adaptive_step": "bool",
         "local_relax": "bool",
         "preconditioner": "jacobi | multigrid",
+        "multigrid_cycle": "v | additive",
         "tangent_precision": "f64 | f32",
     },
     "geometry": {

@@ -136,6 +136,55 @@ def test_the_v_cycle_is_symmetric_positive_definite():
         assert asym(lambda v: _apply(newton, v, post=False)) > 1e-6  # 10^9 x the bound
 
 
+def test_the_additive_cycle_is_symmetric_positive_definite():
+    """``solver.multigrid_cycle = 'additive'``: B = c D^-1 + F P0 B1 P0^T F (F the current
+    masks, B1 the coarse levels' V-cycle) is symmetric positive definite too, by the same
+    checks and bounds as the V-cycle's: column by column on the 4^3 cube (2^3 first aggregates:
+    a dense level 1), and (Ba).b = a.(Bb) on a 12^3 cube with 3^3 first aggregates and a 16^3
+    one with the additive default (block-CSR levels between); dropping the coarse levels'
+    post-smoothing makes it unsymmetric, and the check sees it."""
+    mech, lat = _resting_cube(4)
+    newton = _newton(mech, "multigrid")
+    newton.multigrid = MG.Multigrid(mech, additive=1, first=2)
+    _setup(newton)
+    assert len(newton.multigrid.levels) == 1 and newton.multigrid.levels[0].dense
+    free = _free_dofs(mech)
+    n = mech.node_count
+    cols = []
+    for k in np.nonzero(free)[0]:
+        e = np.zeros(3 * n)
+        e[k] = 1.0
+        cols.append(_apply(newton, e.reshape(n, 3)).ravel())
+    b = np.array(cols).T
+    assert np.abs(b[~free]).max() == 0.0
+    b = b[free]
+    assert np.abs(b - b.T).max() <= 1e3 * EPS * np.abs(b).max()
+    w = np.linalg.eigvalsh(0.5 * (b + b.T))
+    assert w.min() > 0.0 and w.min() > 1e3 * EPS * w.max()
+
+    for cells, first in ((12, 3), (16, MG.FIRST_ADDITIVE)):
+        mech, lat = _resting_cube(cells)
+        newton = _newton(mech, "multigrid")
+        newton.multigrid = MG.Multigrid(mech, additive=1, first=first)
+        _setup(newton)
+        assert len(newton.multigrid.levels) >= 2 and not newton.multigrid.levels[0].dense
+        rng = np.random.default_rng(1)
+        mask = _free_dofs(mech).reshape(-1, 3)
+
+        def asym(apply):
+            worst = 0.0
+            for _ in range(3):
+                a, c = rng.standard_normal((2, mech.node_count, 3)) * mask
+                ba, bc = apply(a), apply(c)
+                assert (ba * a).sum() > 0.0
+                worst = max(worst, abs((ba * c).sum() - (a * bc).sum())
+                            / (np.linalg.norm(ba) * np.linalg.norm(c)))
+            return worst
+
+        assert asym(lambda v: _apply(newton, v)) <= 1e3 * EPS
+        assert asym(lambda v: _apply(newton, v, post=False)) > 1e-6
+
+
 def _equilibrium_bound(mech, kmat, tol_scale):
     """Largest position error of a relaxation that met RMS(f) <= TOL x RMS(scale): the
     residual's 2-norm is at most sqrt(N_free) TOL RMS(scale), and |dx| <= |f| / lambda_min of
@@ -155,10 +204,12 @@ def test_pcg_and_relaxation_match_block_jacobi_after_breaks_and_freezes():
     times the two solutions' relative residuals (|du| / |u| <= kappa (|r1| + |r2|) / |f|,
     A du = r1 - r2)."""
     results = {}
-    for pc in ("jacobi", "lagged", "rebuilt"):
+    for pc in ("jacobi", "lagged", "rebuilt", "additive"):
         mech, lat = _resting_cube(4)
         newton = _newton(mech, "jacobi" if pc == "jacobi" else "multigrid")
-        if pc != "jacobi":
+        if pc == "additive":  # the additive cycle, its hierarchy rebuilt by the default rule
+            newton.multigrid = MG.Multigrid(mech, additive=1, first=2)
+        elif pc != "jacobi":
             newton.multigrid.growth, newton.multigrid.max_age = (
                 (1e300, 0) if pc == "lagged" else (1.5, 1))
         newton.solve()
@@ -185,11 +236,11 @@ def test_pcg_and_relaxation_match_block_jacobi_after_breaks_and_freezes():
     _, scale = mech.forces()
     kmat = _dense_tangent(mech)
     bound = _equilibrium_bound(mech, kmat, scale)
-    for pc in ("lagged", "rebuilt"):
+    for pc in ("lagged", "rebuilt", "additive"):
         xm = results[pc][2]
         assert np.abs(xm - xj).max() <= bound
         assert np.abs(xm - xj).max() > 0.0  # two different paths, not one solver twice
-    del results["lagged"]
+    del results["lagged"], results["additive"]
     results["multigrid"] = results.pop("rebuilt")
 
     # one linear solve from a disturbed state, both preconditioners, the same rhs
@@ -216,20 +267,24 @@ def test_pcg_and_relaxation_match_block_jacobi_after_breaks_and_freezes():
 
 
 def test_fewer_iterations_than_block_jacobi_on_a_16_cube():
-    """The settle of the 16^3 cube (glued base): multigrid needs under a third of
+    """The settle of the 16^3 cube (glued base): the V-cycle needs under a third of
     block-Jacobi's CG iterations per Newton iteration (measured 4.4 against 35 over 2 h,
-    docs/benchmarks.md 'Multigrid')."""
+    docs/benchmarks.md 'Multigrid'), the additive cycle under half (measured 12.2 against
+    34.8 over 2 h)."""
     per = {}
-    for pc in ("jacobi", "multigrid"):
+    for pc, cycle in (("jacobi", "v"), ("multigrid", "v"), ("multigrid", "additive")):
         cfg = with_changes(local_cube("tiny"), cell_size=CUBE_SIZE_CM / 16, hours=0.25,
-                           frame_every_h=0.25, **{"solver.preconditioner": pc})
+                           frame_every_h=0.25, **{"solver.preconditioner": pc,
+                                                  "solver.multigrid_cycle": cycle})
         res = Simulation(cfg).run()
         newton = sum(f.relax_iterations for f in res.frames)
-        per[pc] = sum(f.cg_iterations for f in res.frames) / newton
-    assert per["multigrid"] < per["jacobi"] / 3.0
+        per[pc, cycle] = sum(f.cg_iterations for f in res.frames) / newton
+    assert per["multigrid", "v"] < per["jacobi", "v"] / 3.0
+    assert per["multigrid", "additive"] < per["jacobi", "v"] / 2.0
 
 
-def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch):
+@pytest.mark.parametrize("cycle", ["v", "additive"])
+def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch, cycle):
     """The tiny cube to 13 h (past the onset: break rounds, the hierarchy reused across them)
     with multigrid: the host loop (cg_check_every = 0) and the device-scalar loop (16) give the
     same positions, breaks and iteration counts bit for bit, the device one with few round
@@ -241,7 +296,8 @@ def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch):
     runs = {}
     for pc, every in (("multigrid", 0), ("multigrid", 16), ("jacobi", 16)):
         cfg = with_changes(local_cube("tiny"), hours=13.0,
-                           **{"solver.cg_check_every": every, "solver.preconditioner": pc})
+                           **{"solver.cg_check_every": every, "solver.preconditioner": pc,
+                              "solver.multigrid_cycle": cycle})
         sim = Simulation(cfg)
         runs[pc, every] = (sim, sim.run())
     (h, rh), (d, rd) = runs["multigrid", 0], runs["multigrid", 16]
@@ -257,7 +313,8 @@ def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch):
     assert d.stepper.newton.host_syncs <= 3 * newton + cg / 16
     # the hierarchy was reused across the solves (drying, break rounds), not rebuilt per solve
     mg = d.stepper.newton.multigrid
-    assert len(mg.levels) == 2 and not mg.levels[0].dense
+    if cycle == "v":
+        assert len(mg.levels) == 2 and not mg.levels[0].dense
     assert mg.solves >= newton and mg.setups < mg.solves / 10
 
 

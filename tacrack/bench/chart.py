@@ -66,6 +66,7 @@ SETTINGS = [
     ("local r2 0.1 h multigrid 1e-5", {**LOCAL_025, "solver.drying_step_h": 0.1,
                                        "solver.tolerance": 1e-5, "solver.preconditioner": "multigrid"}),
     ("sequential 0.1 h multigrid, local relaxation", {**SEQ_MG, "solver.local_relax": True}),
+    ("sequential 0.1 h additive multigrid", {**SEQ_MG, "solver.multigrid_cycle": "additive"}),
 ]
 
 FIELDS = ["setting", "changes", "cells", "hours", "wall_s", "first_break_h", "newton", "cg"] + [

@@ -116,8 +116,9 @@ def run(*, sizes, hours, out: Path, repeat: int = 1, variants=({},)):
     if len(sizes) >= 2:
         print("\nexponents of CG per Newton ~ n^p:")
         for pc in ("jacobi", "multigrid"):
+            # jacobi has no options; multigrid: the first variant's rows
             sel = [r for r in rows if r["preconditioner"] == pc and r["rep"] == 0
-                   and r["options"] == rows[1]["options"]]
+                   and (pc == "jacobi" or r["options"] == rows[1]["options"])]
             fits[pc] = fit([r["n"] for r in sel], [r["cg_per_newton"] for r in sel])[0]
             nr = fit([r["n"] for r in sel], [r["newton_per_relax"] for r in sel])[0]
             print(f"  {pc:9s} CG/Newton p = {fits[pc]:5.2f}   Newton/relax p = {nr:5.2f}")

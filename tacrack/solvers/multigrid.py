@@ -34,6 +34,19 @@ steps and solves (through drying, breaks, freezes) until a solve's iterations sh
 (more than ``GROWTH`` times the rate just after the rebuild) or ``MAX_AGE`` solves; masks
 that changed since are applied by the fine prolongation (so held dofs stay held).
 
+The additive cycle (``solver.multigrid_cycle = 'additive'``, ``Multigrid(additive=1)``):
+z = c D^-1 r + F P0 B1 P0^T F r, with F the current masks, P0 the rigid motions of the first
+aggregates (from each node's arm to its aggregate's centre, ``arm0``: 3 numbers a node
+instead of P0's 18) and B1 the V-cycle above on the coarse levels. Symmetric positive
+definite for the same reasons (a sum of two SPD terms); the V-cycle's two fine residuals,
+each a pass over every spring, are gone, so an iteration costs one tangent product and a few
+vector passes, about a block-Jacobi iteration, for about twice the V-cycle's iteration count
+(docs/benchmarks.md section 7). Its first aggregates are ``FIRST_ADDITIVE`` (5^3): level 1's
+block-CSR passes are then the cycle's largest cost after the tangent product, and larger
+aggregates make them smaller. The CG update and the fine smoother are one pass over the
+nodes; the restriction, and later the prolongation with r.z (summed per aggregate, in a fixed
+order), are passes over the aggregates' members.
+
 One launch per PCG iteration (``cycle_kernel``): the tangent product, the CG update, the whole
 V-cycle and the direction update are top-level loops of one kernel, unrolled at compile time
 over the levels (all coarse levels packed in one numbering), every one guarded by the device
@@ -67,6 +80,11 @@ FIRST = 3
 """the first coarsening's aggregates: FIRST^3 fine nodes (2 x 2 x 2 after it); 3 gives level 1
 3x fewer aggregates than 2 (its block-CSR passes cost about as much as a fine one) for about
 as many CG iterations (docs/benchmarks.md, section 7)"""
+FIRST_ADDITIVE = 5
+"""the first aggregates of the additive cycle (``solver.multigrid_cycle = 'additive'``): with
+no fine pass inside the cycle, level 1's block-CSR passes are its largest cost, and 5^3
+aggregates make them small for about as many CG iterations as 3^3 or 4^3
+(docs/benchmarks.md section 7)"""
 MAX_AGE = 0
 """rebuild at least every this many PCG solves (0: only by the growth rule)"""
 RATIO = 8.0
@@ -157,7 +175,7 @@ _KERNELS = {}
 
 
 def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
-                 iterate: bool, post: bool = True):
+                 iterate: bool, post: bool = True, additive: int = 0):
     """The V-cycle (``iterate`` False: z = B r) or one whole PCG iteration with it (True: the
     tangent product q = A p, u += alpha p, r -= alpha q, z = B r, r.z, the stopping test and
     p = z + beta p) in ONE kernel, for a hierarchy of ``levels`` coarse levels (the last one
@@ -169,7 +187,11 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
     (it needs only its own row), the post-smoothing's first step with the residual.
     ``post`` False drops the post-smoothing (an unsymmetric cycle: the tests' negative
     control only)."""
-    key = (levels, degree_fine, degree, float(ratio), iterate, post)
+    coarse_add = int(additive) >= 2 and levels > 0
+    additive = int(additive) >= 1 and levels > 0
+    if coarse_add:
+        degree = 1
+    key = (levels, degree_fine, degree, float(ratio), iterate, post, additive, coarse_add)
     if key in _KERNELS:
         return _KERNELS[key]
     c0f, stf = chebyshev(degree_fine, ratio)
@@ -182,7 +204,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
     def kern(p: nd, q: nd, u: nd, r: nd, z: nd, precond: nd, partial: nd, scal: nd,
              x: nd, node_mass: nd, node_fixed: nd, anchor_k: nd, csr_offset: nd,
              csr_neighbour: nd, csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd,
-             fw: nd, prol0: nd, parent0: nd, meta: nd, parent: nd, coff: nd, children: nd,
+             fw: nd, prol0: nd, arm0: nd, parent0: nd, meta: nd, parent: nd, coff: nd, children: nd,
              ro: nd, col: nd, sym: nd, val: nd, dinv: nd, prol: nd, ainv: nd, cw: nd,
              table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
         n = x.shape[0]
@@ -191,19 +213,45 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
             K._tangent_pass_dev(p, q, x, node_mass, node_fixed, anchor_k, csr_offset,
                                 csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
                                 partial, scal, table_z, table_x_max, contact_k, damp)
-        # fine level, pre-smoothing: the first Chebyshev step (with the CG update)
-        for i in r:
-            if scal[_STATE] == 0.0:
-                if ti.static(iterate):
-                    alpha = scal[K.CG_RZ] / scal[K.CG_PQ]
-                    u[i] += alpha * p[i]
-                    r[i] -= alpha * q[i]
-                ri = r[i]
-                fw[_FR, i] = ri
-                di = c0f * K._precond(precond, i, ri)
-                fw[0, i] = di
-                z[i] = di
-        for k in ti.static(range(degree_fine - 1)):
+        if ti.static(additive):
+            # the CG update and the fine smoother z = c D^-1 r (a node pass), then the
+            # restriction P0^T F r over the aggregates' members (the rigid motions from the
+            # arms, F the current masks) and the first smoothing step of level 1
+            for i in r:
+                if scal[_STATE] == 0.0:
+                    if ti.static(iterate):
+                        alpha = scal[K.CG_RZ] / scal[K.CG_PQ]
+                        u[i] += alpha * p[i]
+                        r[i] -= alpha * q[i]
+                    z[i] = c0f * K._precond(precond, i, r[i])
+            for a in range(meta[0], meta[1]):
+                if scal[_STATE] == 0.0:
+                    y = ti.Vector.zero(ti.f64, 6)
+                    for t in range(coff[a], coff[a + 1]):
+                        i = children[t]
+                        rm = K._mask(r[i], node_fixed[i])
+                        tq = arm0[i].cross(rm)
+                        y += ti.Vector([rm[0], rm[1], rm[2], tq[0], tq[1], tq[2]])
+                    cw[_B, a] = y
+                    if ti.static(levels > 1):
+                        d = c0c * (dinv[a] @ y)
+                        cw[_X, a] = d
+                        cw[_D, a] = d
+                        cw[_R, a] = y
+        if ti.static(not additive):
+            # fine level, pre-smoothing: the first Chebyshev step (with the CG update)
+            for i in r:
+                if scal[_STATE] == 0.0:
+                    if ti.static(iterate):
+                        alpha = scal[K.CG_RZ] / scal[K.CG_PQ]
+                        u[i] += alpha * p[i]
+                        r[i] -= alpha * q[i]
+                    ri = r[i]
+                    fw[_FR, i] = ri
+                    di = c0f * K._precond(precond, i, ri)
+                    fw[0, i] = di
+                    z[i] = di
+        for k in ti.static(range(degree_fine - 1 if not additive else 0)):
             for i in r:
                 if scal[_STATE] == 0.0:
                     ri = fw[_FR, i] - _psd_row_w(i, fw, k % 2, x, node_mass, node_fixed,
@@ -215,24 +263,25 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                     fw[(k + 1) % 2, i] = di
                     z[i] += di
         if ti.static(levels > 0):
-            # restriction of the fine residual r - A z (computed per aggregate member) and
-            # the first smoothing step of level 1
-            for a in range(meta[0], meta[1]):
-                if scal[_STATE] == 0.0:
-                    y = ti.Vector.zero(ti.f64, 6)
-                    for t in range(coff[a], coff[a + 1]):
-                        i = children[t]
-                        res = r[i] - _psd_row(i, z, x, node_mass, node_fixed, anchor_k,
-                                              csr_offset, csr_neighbour, csr_spring,
-                                              spring_dir, spring_ha, spring_hb, table_z,
-                                              table_x_max, contact_k, damp)
-                        y += prol0[i].transpose() @ res
-                    cw[_B, a] = y
-                    if ti.static(levels > 1):
-                        d = c0c * (dinv[a] @ y)
-                        cw[_X, a] = d
-                        cw[_D, a] = d
-                        cw[_R, a] = y
+            if ti.static(not additive):
+                # restriction of the fine residual r - A z (computed per aggregate member)
+                # and the first smoothing step of level 1
+                for a in range(meta[0], meta[1]):
+                    if scal[_STATE] == 0.0:
+                        y = ti.Vector.zero(ti.f64, 6)
+                        for t in range(coff[a], coff[a + 1]):
+                            i = children[t]
+                            res = r[i] - _psd_row(i, z, x, node_mass, node_fixed, anchor_k,
+                                                  csr_offset, csr_neighbour, csr_spring,
+                                                  spring_dir, spring_ha, spring_hb, table_z,
+                                                  table_x_max, contact_k, damp)
+                            y += prol0[i].transpose() @ res
+                        cw[_B, a] = y
+                        if ti.static(levels > 1):
+                            d = c0c * (dinv[a] @ y)
+                            cw[_X, a] = d
+                            cw[_D, a] = d
+                            cw[_R, a] = y
             # down the block-CSR levels
             for lv in ti.static(range(nbsr)):
                 for k in ti.static(range(degree - 1)):
@@ -245,8 +294,11 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                         y = ti.Vector.zero(ti.f64, 6)
                         for t in range(coff[a], coff[a + 1]):
                             c = children[t]
-                            res = cw[_B, c] - _bsr_row(c, ro, col, sym, val, cw, _X)
-                            y += prol[c].transpose() @ res
+                            if ti.static(coarse_add):
+                                y += prol[c].transpose() @ cw[_B, c]
+                            else:
+                                res = cw[_B, c] - _bsr_row(c, ro, col, sym, val, cw, _X)
+                                y += prol[c].transpose() @ res
                         cw[_B, a] = y
                         if ti.static(lv + 1 < nbsr):
                             d = c0c * (dinv[a] @ y)
@@ -266,7 +318,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                 for g in range(meta[lv], meta[lv + 1]):
                     if scal[_STATE] == 0.0:
                         cw[_X, g] += prol[g] @ cw[_X, parent[g]]
-                if ti.static(post):
+                if ti.static(post and not coarse_add):
                     for g in range(meta[lv], meta[lv + 1]):
                         if scal[_STATE] == 0.0:
                             rg = cw[_B, g] - _bsr_row(g, ro, col, sym, val, cw, _X)
@@ -284,11 +336,29 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                         for g in range(meta[lv], meta[lv + 1]):
                             if scal[_STATE] == 0.0:
                                 cw[_X, g] += cw[_D, g]
-            # the fine level: prolongation (masked: the hierarchy may predate the masks)
-            for i in z:
-                if scal[_STATE] == 0.0:
-                    z[i] += K._mask(prol0[i] @ cw[_X, parent0[i]], node_fixed[i])
-            if ti.static(post):
+            if ti.static(additive):
+                # the fine level: z += P0 x over the aggregates' members (the current masks),
+                # with r.z summed per aggregate (in a fixed order)
+                for a in range(meta[0], meta[1]):
+                    if scal[_STATE] == 0.0:
+                        c = cw[_X, a]
+                        ct = ti.Vector([c[0], c[1], c[2]])
+                        cr = ti.Vector([c[3], c[4], c[5]])
+                        acc = 0.0
+                        for t in range(coff[a], coff[a + 1]):
+                            i = children[t]
+                            zi = z[i] + K._mask(ct + cr.cross(arm0[i]), node_fixed[i])
+                            z[i] = zi
+                            if ti.static(iterate):
+                                acc += r[i].dot(zi)
+                        if ti.static(iterate):
+                            partial[a, 0] = acc
+            else:
+                # the fine level: prolongation (masked: the hierarchy may predate the masks)
+                for i in z:
+                    if scal[_STATE] == 0.0:
+                        z[i] += K._mask(prol0[i] @ cw[_X, parent0[i]], node_fixed[i])
+            if ti.static(post and not additive):
                 for i in r:
                     if scal[_STATE] == 0.0:
                         ri = r[i] - _psd_row(i, z, x, node_mass, node_fixed, anchor_k,
@@ -317,14 +387,18 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                         if scal[_STATE] == 0.0:
                             z[i] += fw[0, i]
         if ti.static(iterate):  # r.z (deterministic blocks), the stopping test, p = z + beta p
-            for blk in range(nb):
-                if scal[_STATE] == 0.0:
-                    acc = 0.0
-                    for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-                        acc += r[i].dot(z[i])
-                    partial[blk, 0] = acc
+            nsum = nb
+            if ti.static(additive):  # summed per aggregate above
+                nsum = meta[1] - meta[0]
+            else:
+                for blk in range(nb):
+                    if scal[_STATE] == 0.0:
+                        acc = 0.0
+                        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+                            acc += r[i].dot(z[i])
+                        partial[blk, 0] = acc
             if scal[_STATE] == 0.0:
-                rz = K._block_sum(partial, nb, 0)
+                rz = K._block_sum(partial, nsum, 0)
                 partial[nb, 1] = rz / scal[K.CG_RZ]
                 scal[K.CG_RZ] = rz
                 scal[K.CG_ITERS] += 1.0
@@ -447,8 +521,9 @@ class Multigrid:
 
     def __init__(self, mech, *, degree: int = DEGREE, degree_fine: int = DEGREE_FINE,
                  ratio: float = RATIO, coarsest: int = COARSEST, growth: float = GROWTH,
-                 max_age: int = MAX_AGE, first: int | None = None):
+                 max_age: int = MAX_AGE, first: int | None = None, additive: int = 0):
         self.mech = mech
+        self.additive = int(additive)
         first = FIRST if first is None else int(first)
         self.degree, self.degree_fine, self.ratio = int(degree), int(degree_fine), float(ratio)
         m = mech.model
@@ -530,6 +605,7 @@ class Multigrid:
         n = self.mech.node_count
         lvs = self.levels
         self.prol0 = ti.Matrix.ndarray(3, 6, ti.f64, shape=max(n, 1))
+        self.arm0 = ti.Vector.ndarray(3, ti.f64, shape=max(n, 1))
         self.fw = ti.Vector.ndarray(3, ti.f64, shape=(3, max(n, 1)))
         if lvs:
             v = lvs[0].dev = {}
@@ -618,7 +694,9 @@ class Multigrid:
         centre /= cnt[:, None]
         prol = np.zeros((len(x), 3, 6))
         prol[:, :, :3] = np.eye(3)
-        prol[:, :, 3:] = -_cross((x - centre[lv.agg]) / lv.size)
+        arm = (x - centre[lv.agg]) / lv.size
+        prol[:, :, 3:] = -_cross(arm)
+        self.arm0.from_numpy(arm)
         prol *= free[:, :, None]
         self.prol0.from_numpy(prol)
         lv.centre = centre
@@ -701,10 +779,10 @@ class Multigrid:
     def _launch(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True):
         mech, md, dv = self.mech, self.mech.model.dev, self.dev
         kern = cycle_kernel(len(self.levels), self.degree_fine, self.degree, self.ratio,
-                            iterate=iterate, post=post)
+                            iterate=iterate, post=post, additive=self.additive)
         kern(p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass, mech.node_fixed,
              mech.anchor_k_eff, md.csr_offset, md.csr_neighbour, md.csr_spring, mech.spring_dir,
-             mech.spring_ha, mech.spring_hb, self.fw, self.prol0, dv["parent0"], dv["meta"],
+             mech.spring_ha, mech.spring_hb, self.fw, self.prol0, self.arm0, dv["parent0"], dv["meta"],
              dv["parent"], dv["coff"], dv["children"], dv["ro"], dv["col"], dv["sym"], dv["val"],
              dv["dinv"], dv["prol"], dv["ainv"], dv["cw"], *mech.table_args(), damp)
         self.launches += 1

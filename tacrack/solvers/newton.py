@@ -59,11 +59,14 @@ class NewtonSettings:
     """'jacobi': the inverse 3x3 diagonal blocks; 'multigrid': one aggregation V-cycle
     (``tacrack.solvers.multigrid``), its coarse levels rebuilt when they have gone stale
     (``Multigrid.prepare``)"""
+    multigrid_cycle: str = "v"
+    """with 'multigrid': 'v' (multiplicative) or 'additive' (the finest level additive)"""
 
     @staticmethod
     def from_config(solver) -> "NewtonSettings":
         return NewtonSettings(solver.tolerance, solver.max_newton, solver.cg_tolerance, solver.max_cg,
-                              solver.cg_check_every, solver.preconditioner)
+                              solver.cg_check_every, solver.preconditioner,
+                              solver.multigrid_cycle)
 
 
 @dataclass
@@ -116,8 +119,13 @@ class NewtonPCG:
         every k iterations"""
         self.multigrid = None
         if settings.preconditioner == "multigrid":
-            from tacrack.solvers.multigrid import Multigrid
-            self.multigrid = Multigrid(mech)
+            from tacrack.solvers.multigrid import FIRST_ADDITIVE, Multigrid
+            if settings.multigrid_cycle == "additive":
+                self.multigrid = Multigrid(mech, additive=1, first=FIRST_ADDITIVE)
+            elif settings.multigrid_cycle == "v":
+                self.multigrid = Multigrid(mech)
+            else:
+                raise ValueError(f"unknown multigrid cycle {settings.multigrid_cycle!r}")
         elif settings.preconditioner != "jacobi":
             raise ValueError(f"unknown preconditioner {settings.preconditioner!r}")
         self.cg_scalars = (ti.ndarray(ti.f64, shape=8) if self.check_every or self.multigrid
