@@ -19,6 +19,20 @@ from tacrack.bench.scaling import fit
 
 
 LAUNCHES = [0]
+PROFILE = [False]
+"""``--kernel-profile``: Taichi's kernel profiler on, the PCG kernels' time per CG iteration"""
+
+
+def pcg_kernel_ms() -> float:
+    """Milliseconds in the PCG's own kernels since the profiler was cleared: block-Jacobi's
+    ``cg_start`` and ``cg_iterations*``, the multigrid cycle's (``mg_cycle``, its apply and
+    iteration kernels), every task of each (Taichi's kernel profiler)."""
+    from taichi.profiler.kernel_profiler import get_default_kernel_profiler
+    prof = get_default_kernel_profiler()
+    prof._update_records()  # noqa: SLF001 (no public per-kernel totals in Taichi 1.7)
+    prof._count_statistics()  # noqa: SLF001
+    return sum(st.total_time for name, st in prof._statistical_results.items()  # noqa: SLF001
+               if name.startswith(("mg_cycle", "cg_iterations", "cg_start")))
 
 
 def count_launches():
@@ -59,9 +73,13 @@ def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
     finally:
         MG.Multigrid.__init__.__kwdefaults__.update(saved)
     launches0 = LAUNCHES[0]
+    if PROFILE[0]:
+        import taichi as ti
+        ti.profiler.clear_kernel_profiler_info()
     t0, c0 = time.perf_counter(), time.process_time()
     res = sim.run()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    pcg_ms = pcg_kernel_ms() if PROFILE[0] else 0.0
     launches = LAUNCHES[0] - launches0
     newton = sum(f.relax_iterations for f in res.frames)
     cg = sum(f.cg_iterations for f in res.frames)
@@ -72,6 +90,7 @@ def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
             "relaxations": relaxes[0], "newton": newton, "cg": cg,
             "newton_per_relax": newton / max(1, relaxes[0]), "cg_per_newton": cg / max(1, newton),
             "breaks": len(res.broken_set()), "wall_s": wall, "cpu_s": cpu,
+            "pcg_ms_per_cg": pcg_ms / max(1, cg),
             "launches_per_cg": launches / max(1, cg),
             "cycle_launches_per_cg": mgo.launches / max(1, cg) if mgo else 0.0,
             "levels": len(mgo.levels) + 1 if mgo else 1,
@@ -108,6 +127,7 @@ def run(*, sizes, hours, out: Path, repeat: int = 1, variants=({},)):
                       f"breaks {r['breaks']:4d}  wall {r['wall_s']:7.2f} s  ratio {r['wall_ratio']:5.2f}  "
                       f"cpu {r['cpu_s']:7.2f} s  ratio {r['cpu_ratio']:5.2f}  "
                       f"launches/CG {r['launches_per_cg']:5.2f} (PCG's {r['cycle_launches_per_cg']:4.2f})"
+                      + (f"  PCG kernels {r['pcg_ms_per_cg']:6.2f} ms/CG" if PROFILE[0] else "")
                       + (f"  levels {r['levels']}  setups {r['setups']} (for {r['pcg_solves']} PCG solves) "
                          f"x {r['setup_s_each']:.3f} s ({100 * r['setup_share']:.1f}% of wall)"
                          if pc == "multigrid" else ""),
@@ -142,14 +162,18 @@ def main(argv=None):
     ap.add_argument("--variant", action="append", default=None, metavar="K=V[,K=V]",
                     help="a multigrid variant (Multigrid keyword arguments, e.g. "
                          "growth=1e9,max_age=1 rebuilds every solve); repeatable")
+    ap.add_argument("--kernel-profile", action="store_true",
+                    help="Taichi's kernel profiler on: milliseconds of the PCG's kernels per CG "
+                         "iteration (profiling adds a little to every launch)")
     ap.add_argument("--out", type=Path, default=Path("docs/bench"))
     args = ap.parse_args(argv)
+    PROFILE[0] = args.kernel_profile
     variants = [dict((k, float(v) if "." in v or "e" in v else int(v))
                      for k, v in (kv.split("=") for kv in spec.split(",")))
                 for spec in args.variant] if args.variant else [{}]
     import taichi as ti
     ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN, offline_cache=True,
-            cpu_max_num_threads=args.threads)
+            cpu_max_num_threads=args.threads, kernel_profiler=args.kernel_profile)
     sizes, hours = sizes_and_hours(args, quick=([8, 12, 16], [1.0]),
                                    full=([16, 24, 32, 48], [2.0]))
     run(sizes=sizes, hours=hours, out=args.out, repeat=args.repeat, variants=variants)

@@ -201,7 +201,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
     rev = tuple(reversed(range(nbsr)))
 
     @ti.kernel
-    def kern(p: nd, q: nd, u: nd, r: nd, z: nd, precond: nd, partial: nd, scal: nd,
+    def mg_cycle(p: nd, q: nd, u: nd, r: nd, z: nd, precond: nd, partial: nd, scal: nd,
              x: nd, node_mass: nd, node_fixed: nd, anchor_k: nd, csr_offset: nd,
              csr_neighbour: nd, csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd,
              fw: nd, prol0: nd, arm0: nd, parent0: nd, meta: nd, parent: nd, coff: nd, children: nd,
@@ -409,8 +409,8 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                 if scal[_STATE] == 0.0:
                     p[i] = z[i] + partial[nb, 1] * p[i]
 
-    _KERNELS[key] = kern
-    return kern
+    _KERNELS[key] = mg_cycle
+    return mg_cycle
 
 
 @ti.kernel
@@ -549,6 +549,10 @@ class Multigrid:
             grid, count = cg, len(keys)
         if self.levels:
             self.levels[-1].dense = True
+        if self.additive and self.levels and self.levels[0].count > mech.partial.shape[0]:
+            # r.z is summed per first aggregate into the reduction scratch's rows
+            raise ValueError(f"additive multigrid: {self.levels[0].count} first aggregates, "
+                             f"more than the {mech.partial.shape[0]} reduction rows")
         self._pattern()
         self._allocate()
         self.setups = 0
