@@ -86,16 +86,24 @@ def _dense_tangent(mech, damp=0.0):
     return np.array(cols).T
 
 
-def test_the_v_cycle_is_symmetric_positive_definite():
-    """On a 4^3 cube (fine level + dense coarsest) B is built column by column: symmetric to
-    rounding and positive definite on the free dofs. Rounding: every entry of B is a sum of
-    products along the cycle whose terms are at most max|B| in size, through some 10^2 operations,
-    each good to eps; so |B - B^T| <= 10^3 eps max|B| (a factor 10 to spare). On an 8^3 cube
-    with 2^3 first aggregates and a 12^3 one with the default 3^3 (block-CSR levels between)
-    (Ba).b = a.(Bb) for random a, b to the same bound relative to |Ba| |b|; the same check
-    fails for a cycle made unsymmetric (post-smoothing dropped)."""
+@pytest.mark.parametrize("additive, first_dense, cases", [
+    (0, MG.FIRST, ((8, 2), (12, MG.FIRST))),
+    (1, 2, ((12, 3), (16, MG.FIRST_ADDITIVE))),
+], ids=["v-cycle", "additive"])
+def test_the_cycle_is_symmetric_positive_definite(additive, first_dense, cases):
+    """The V-cycle, and the additive cycle (``solver.multigrid_cycle = 'additive'``: B =
+    c D^-1 + F P0 B1 P0^T F, F the current masks, B1 the coarse levels' V-cycle). On a 4^3
+    cube (fine level + dense coarsest) B is built column by column: symmetric to rounding and
+    positive definite on the free dofs. Rounding: every entry of B is a sum of products along
+    the cycle whose terms are at most max|B| in size, through some 10^2 operations, each good
+    to eps; so |B - B^T| <= 10^3 eps max|B| (a factor 10 to spare). On larger cubes with
+    block-CSR levels between (V-cycle: 8^3 with 2^3 first aggregates, 12^3 with the default
+    3^3; additive: 12^3 with 3^3, 16^3 with its default 5^3) (Ba).b = a.(Bb) for random a, b
+    to the same bound relative to |Ba| |b|; the same check fails for a cycle made unsymmetric
+    (post-smoothing dropped: the additive cycle's is on the coarse levels only)."""
     mech, lat = _resting_cube(4)
     newton = _newton(mech, "multigrid")
+    newton.multigrid = MG.Multigrid(mech, additive=additive, first=first_dense)
     _setup(newton)
     assert len(newton.multigrid.levels) == 1 and newton.multigrid.levels[0].dense
     free = _free_dofs(mech)
@@ -112,10 +120,10 @@ def test_the_v_cycle_is_symmetric_positive_definite():
     w = np.linalg.eigvalsh(0.5 * (b + b.T))
     assert w.min() > 0.0 and w.min() > 1e3 * EPS * w.max()  # definite beyond rounding
 
-    for cells, first in ((8, 2), (12, MG.FIRST)):  # with block-CSR levels: 2^3 and 3^3 first
+    for cells, first in cases:  # with block-CSR levels
         mech, lat = _resting_cube(cells)
         newton = _newton(mech, "multigrid")
-        newton.multigrid = MG.Multigrid(mech, first=first)
+        newton.multigrid = MG.Multigrid(mech, additive=additive, first=first)
         _setup(newton)
         assert len(newton.multigrid.levels) >= 2 and not newton.multigrid.levels[0].dense
         rng = np.random.default_rng(0)
@@ -134,55 +142,6 @@ def test_the_v_cycle_is_symmetric_positive_definite():
         assert asym(lambda v: _apply(newton, v)) <= 1e3 * EPS
         # the same cycle without its post-smoothing (``post=False``): not symmetric
         assert asym(lambda v: _apply(newton, v, post=False)) > 1e-6  # 10^9 x the bound
-
-
-def test_the_additive_cycle_is_symmetric_positive_definite():
-    """``solver.multigrid_cycle = 'additive'``: B = c D^-1 + F P0 B1 P0^T F (F the current
-    masks, B1 the coarse levels' V-cycle) is symmetric positive definite too, by the same
-    checks and bounds as the V-cycle's: column by column on the 4^3 cube (2^3 first aggregates:
-    a dense level 1), and (Ba).b = a.(Bb) on a 12^3 cube with 3^3 first aggregates and a 16^3
-    one with the additive default (block-CSR levels between); dropping the coarse levels'
-    post-smoothing makes it unsymmetric, and the check sees it."""
-    mech, lat = _resting_cube(4)
-    newton = _newton(mech, "multigrid")
-    newton.multigrid = MG.Multigrid(mech, additive=1, first=2)
-    _setup(newton)
-    assert len(newton.multigrid.levels) == 1 and newton.multigrid.levels[0].dense
-    free = _free_dofs(mech)
-    n = mech.node_count
-    cols = []
-    for k in np.nonzero(free)[0]:
-        e = np.zeros(3 * n)
-        e[k] = 1.0
-        cols.append(_apply(newton, e.reshape(n, 3)).ravel())
-    b = np.array(cols).T
-    assert np.abs(b[~free]).max() == 0.0
-    b = b[free]
-    assert np.abs(b - b.T).max() <= 1e3 * EPS * np.abs(b).max()
-    w = np.linalg.eigvalsh(0.5 * (b + b.T))
-    assert w.min() > 0.0 and w.min() > 1e3 * EPS * w.max()
-
-    for cells, first in ((12, 3), (16, MG.FIRST_ADDITIVE)):
-        mech, lat = _resting_cube(cells)
-        newton = _newton(mech, "multigrid")
-        newton.multigrid = MG.Multigrid(mech, additive=1, first=first)
-        _setup(newton)
-        assert len(newton.multigrid.levels) >= 2 and not newton.multigrid.levels[0].dense
-        rng = np.random.default_rng(1)
-        mask = _free_dofs(mech).reshape(-1, 3)
-
-        def asym(apply):
-            worst = 0.0
-            for _ in range(3):
-                a, c = rng.standard_normal((2, mech.node_count, 3)) * mask
-                ba, bc = apply(a), apply(c)
-                assert (ba * a).sum() > 0.0
-                worst = max(worst, abs((ba * c).sum() - (a * bc).sum())
-                            / (np.linalg.norm(ba) * np.linalg.norm(c)))
-            return worst
-
-        assert asym(lambda v: _apply(newton, v)) <= 1e3 * EPS
-        assert asym(lambda v: _apply(newton, v, post=False)) > 1e-6
 
 
 def _equilibrium_bound(mech, kmat, tol_scale):

@@ -148,6 +148,27 @@ def _bsr_row(g, ro: ti.template(), col: ti.template(), sym: ti.template(),
     return y
 
 
+@ti.func
+def _restricted(a, y, smooth: ti.template(), c0, dinv: ti.template(), cw: ti.template()):
+    """Coarse node a's right-hand side y (the restricted residual) and, on a level that is
+    smoothed (``smooth``: not the dense one), the first Chebyshev step from x = 0."""
+    cw[_B, a] = y
+    if ti.static(smooth):
+        d = c0 * (dinv[a] @ y)
+        cw[_X, a] = d
+        cw[_D, a] = d
+        cw[_R, a] = y
+
+
+@ti.func
+def _cg_update(i, u: ti.template(), p: ti.template(), r: ti.template(), q: ti.template(),
+               scal: ti.template()):
+    """Node i of the CG update u += alpha p, r -= alpha q (alpha from the device scalars)."""
+    alpha = scal[K.CG_RZ] / scal[K.CG_PQ]
+    u[i] += alpha * p[i]
+    r[i] -= alpha * q[i]
+
+
 # the coarse levels' packed scratch cw[k, g] (g: a node of any coarse level, levels one after
 # the other): right-hand side, iterate, two Chebyshev directions, running residual
 _B, _X, _D, _R = 0, 1, 2, 4
@@ -186,7 +207,10 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
     from its members' rows), the first smoothing step of the level below with the restriction
     (it needs only its own row), the post-smoothing's first step with the residual.
     ``post`` False drops the post-smoothing (an unsymmetric cycle: the tests' negative
-    control only)."""
+    control only). ``additive`` 1: the finest level additive (the module docstring; no fine
+    residual, pre- or post-smoothing passes); 2: every level additive (each level's x = c D^-1 b
+    plus the prolongated correction from below, no block-CSR pass; the benchmark's variant
+    only, docs/benchmarks.md section 7)."""
     coarse_add = int(additive) >= 2 and levels > 0
     additive = int(additive) >= 1 and levels > 0
     if coarse_add:
@@ -202,11 +226,12 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
 
     @ti.kernel
     def mg_cycle(p: nd, q: nd, u: nd, r: nd, z: nd, precond: nd, partial: nd, scal: nd,
-             x: nd, node_mass: nd, node_fixed: nd, anchor_k: nd, csr_offset: nd,
-             csr_neighbour: nd, csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd,
-             fw: nd, prol0: nd, arm0: nd, parent0: nd, meta: nd, parent: nd, coff: nd, children: nd,
-             ro: nd, col: nd, sym: nd, val: nd, dinv: nd, prol: nd, ainv: nd, cw: nd,
-             table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
+                 x: nd, node_mass: nd, node_fixed: nd, anchor_k: nd, csr_offset: nd,
+                 csr_neighbour: nd, csr_spring: nd, spring_dir: nd, spring_ha: nd,
+                 spring_hb: nd, fw: nd, prol0: nd, arm0: nd, parent0: nd, meta: nd,
+                 parent: nd, coff: nd, children: nd, ro: nd, col: nd, sym: nd, val: nd,
+                 dinv: nd, prol: nd, ainv: nd, cw: nd, table_z: ti.f64, table_x_max: ti.f64,
+                 contact_k: ti.f64, damp: ti.f64):
         n = x.shape[0]
         nb = (n + BLOCK - 1) // BLOCK
         if ti.static(iterate):  # q = A p (the exact tangent), p.q, the curvature test
@@ -220,9 +245,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
             for i in r:
                 if scal[_STATE] == 0.0:
                     if ti.static(iterate):
-                        alpha = scal[K.CG_RZ] / scal[K.CG_PQ]
-                        u[i] += alpha * p[i]
-                        r[i] -= alpha * q[i]
+                        _cg_update(i, u, p, r, q, scal)
                     z[i] = c0f * K._precond(precond, i, r[i])
             for a in range(meta[0], meta[1]):
                 if scal[_STATE] == 0.0:
@@ -232,20 +255,13 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                         rm = K._mask(r[i], node_fixed[i])
                         tq = arm0[i].cross(rm)
                         y += ti.Vector([rm[0], rm[1], rm[2], tq[0], tq[1], tq[2]])
-                    cw[_B, a] = y
-                    if ti.static(levels > 1):
-                        d = c0c * (dinv[a] @ y)
-                        cw[_X, a] = d
-                        cw[_D, a] = d
-                        cw[_R, a] = y
+                    _restricted(a, y, levels > 1, c0c, dinv, cw)
         if ti.static(not additive):
             # fine level, pre-smoothing: the first Chebyshev step (with the CG update)
             for i in r:
                 if scal[_STATE] == 0.0:
                     if ti.static(iterate):
-                        alpha = scal[K.CG_RZ] / scal[K.CG_PQ]
-                        u[i] += alpha * p[i]
-                        r[i] -= alpha * q[i]
+                        _cg_update(i, u, p, r, q, scal)
                     ri = r[i]
                     fw[_FR, i] = ri
                     di = c0f * K._precond(precond, i, ri)
@@ -276,12 +292,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                                                   spring_dir, spring_ha, spring_hb, table_z,
                                                   table_x_max, contact_k, damp)
                             y += prol0[i].transpose() @ res
-                        cw[_B, a] = y
-                        if ti.static(levels > 1):
-                            d = c0c * (dinv[a] @ y)
-                            cw[_X, a] = d
-                            cw[_D, a] = d
-                            cw[_R, a] = y
+                        _restricted(a, y, levels > 1, c0c, dinv, cw)
             # down the block-CSR levels
             for lv in ti.static(range(nbsr)):
                 for k in ti.static(range(degree - 1)):
@@ -299,12 +310,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                             else:
                                 res = cw[_B, c] - _bsr_row(c, ro, col, sym, val, cw, _X)
                                 y += prol[c].transpose() @ res
-                        cw[_B, a] = y
-                        if ti.static(lv + 1 < nbsr):
-                            d = c0c * (dinv[a] @ y)
-                            cw[_X, a] = d
-                            cw[_D, a] = d
-                            cw[_R, a] = y
+                        _restricted(a, y, lv + 1 < nbsr, c0c, dinv, cw)
             # the coarsest level: x = A^+ b
             for g in range(meta[levels - 1], meta[levels]):
                 if scal[_STATE] == 0.0:
@@ -779,16 +785,16 @@ class Multigrid:
         elif iterations > self.growth * self.base_rate * scale + 2.0:
             self.last_stale = True
 
-    # --- the V-cycle ---------------------------------------------------------------------------
+    # --- the cycle ---------------------------------------------------------------------------
     def _launch(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True):
         mech, md, dv = self.mech, self.mech.model.dev, self.dev
         kern = cycle_kernel(len(self.levels), self.degree_fine, self.degree, self.ratio,
                             iterate=iterate, post=post, additive=self.additive)
         kern(p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass, mech.node_fixed,
              mech.anchor_k_eff, md.csr_offset, md.csr_neighbour, md.csr_spring, mech.spring_dir,
-             mech.spring_ha, mech.spring_hb, self.fw, self.prol0, self.arm0, dv["parent0"], dv["meta"],
-             dv["parent"], dv["coff"], dv["children"], dv["ro"], dv["col"], dv["sym"], dv["val"],
-             dv["dinv"], dv["prol"], dv["ainv"], dv["cw"], *mech.table_args(), damp)
+             mech.spring_ha, mech.spring_hb, self.fw, self.prol0, self.arm0, dv["parent0"],
+             dv["meta"], dv["parent"], dv["coff"], dv["children"], dv["ro"], dv["col"], dv["sym"],
+             dv["val"], dv["dinv"], dv["prol"], dv["ainv"], dv["cw"], *mech.table_args(), damp)
         self.launches += 1
 
     def apply(self, r, z, precond, scal, *, post=True):
