@@ -530,7 +530,8 @@ class Multigrid:
                  max_age: int = MAX_AGE, first: int | None = None, additive: int = 0):
         self.mech = mech
         self.additive = int(additive)
-        first = FIRST if first is None else int(first)
+        # the first aggregates: FIRST^3 for the V-cycle, FIRST_ADDITIVE^3 for the additive one
+        first = (FIRST_ADDITIVE if additive else FIRST) if first is None else int(first)
         self.degree, self.degree_fine, self.ratio = int(degree), int(degree_fine), float(ratio)
         m = mech.model
         lat = m.lattice

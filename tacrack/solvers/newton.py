@@ -119,13 +119,10 @@ class NewtonPCG:
         every k iterations"""
         self.multigrid = None
         if settings.preconditioner == "multigrid":
-            from tacrack.solvers.multigrid import FIRST_ADDITIVE, Multigrid
-            if settings.multigrid_cycle == "additive":
-                self.multigrid = Multigrid(mech, additive=1, first=FIRST_ADDITIVE)
-            elif settings.multigrid_cycle == "v":
-                self.multigrid = Multigrid(mech)
-            else:
+            from tacrack.solvers.multigrid import Multigrid
+            if settings.multigrid_cycle not in ("v", "additive"):
                 raise ValueError(f"unknown multigrid cycle {settings.multigrid_cycle!r}")
+            self.multigrid = Multigrid(mech, additive=int(settings.multigrid_cycle == "additive"))
         elif settings.preconditioner != "jacobi":
             raise ValueError(f"unknown preconditioner {settings.preconditioner!r}")
         self.cg_scalars = (ti.ndarray(ti.f64, shape=8) if self.check_every or self.multigrid
