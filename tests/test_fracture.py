@@ -184,3 +184,27 @@ def test_still_joined_implies_the_same_pieces():
     own = np.nonzero((sn[:, 0] == node) | (sn[:, 1] == node))[0]
     alive[own] = False
     assert not still_joined(csr, sn, alive, own)
+
+
+def test_local_policy_takes_a_spring_whose_neighbours_are_all_blocked():
+    """The local policy at radius 2 on a graph where the second spring's ends (5, 6) are
+    three springs from the first one (0, 1) but every neighbour of them (2, 3) is within two:
+    its first ring is empty. Both springs are taken (they are 3 springs apart, more than the
+    radius), as for any other far-apart pair; this used to raise 'need at least one array
+    to concatenate' (a layer at onset, thousands of springs past threshold at once)."""
+    from types import SimpleNamespace
+
+    from tacrack.physics.fracture import local
+    springs = np.array([(0, 1), (0, 7), (7, 2), (2, 5), (1, 8), (8, 3), (3, 6), (5, 6)])
+    n = 9
+    nbrs = [sorted({int(b) for a, b in springs if a == i} | {int(a) for a, b in springs
+                                                               if b == i}) for i in range(n)]
+    off = np.cumsum([0] + [len(x) for x in nbrs])
+    csr = (off, np.concatenate(nbrs).astype(np.int64))
+    lattice = SimpleNamespace(node_count=n, spring_nodes=springs)
+    ratio = np.zeros(len(springs))
+    ratio[0], ratio[7], ratio[3] = 2.0, 1.5, 1.2  # spring 3 = (2, 5): within the first's ball
+    over = np.array([0, 3, 7])
+    assert local(ratio, over, lattice, csr, radius=2).tolist() == [0, 7]
+    # radius 3: nodes 5 and 6 are within it, so only the first spring is taken
+    assert local(ratio, over, lattice, csr, radius=3).tolist() == [0]

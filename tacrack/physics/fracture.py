@@ -41,6 +41,8 @@ def local(ratio, over, lattice, csr, radius=1):
         ring = [a, b]
         blocked[a] = blocked[b] = True
         for _ in range(radius):  # nodes within ``radius`` springs of the taken one
+            if len(ring) == 0:  # every neighbour already blocked: nothing further out
+                break
             nxt = np.concatenate([nbr[off[n]:off[n + 1]] for n in ring])
             ring = nxt[~blocked[nxt]]
             blocked[ring] = True
