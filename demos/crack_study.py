@@ -26,13 +26,16 @@ OUT = Path(os.environ.get("TACRACK_STUDY_OUT", "out/study"))
 
 MERGE_CM = 0.25
 """cuts on a grid line closer than this count as one crack in ``top_spacing_merged`` (the
-coarsest lattice's cell: a band of parallel cuts narrower than it is one crack)"""
+coarsest lattice's cell: a band of parallel cuts narrower than it is one crack); also the
+pixel side of ``top_cracked_px``, the top face's cracked area fraction at that resolution
+(``analysis.cracked_area_fraction``)"""
 
 
 def stats(folder) -> dict:
     """{time_h: face statistics} of a run folder's snapshots (top face, mean of the sides,
     deepest crack below the drying faces)."""
-    from tacrack.analysis import box_face_stats, deepest_crack, face_stats, open_fraction
+    from tacrack.analysis import (box_face_stats, cracked_area_fraction, deepest_crack,
+                                  face_stats, open_fraction)
     from tacrack.recorder import read_frame
     lat = np.load(Path(folder) / "lattice.npz")
     xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
@@ -50,6 +53,8 @@ def stats(folder) -> dict:
                                natural, h, 2, hi[2])
         out[t] = dict(broken=int(broken.sum()), **box_face_stats(xr, sn, broken, h),
                       top_spacing_merged=merged.spacing_cm, top_open=opened,
+                      top_cracked_px=cracked_area_fraction(xr, sn, broken, h, 2, hi[2],
+                                                           pixel_cm=MERGE_CM),
                       deepest=deepest_crack(xr, sn, broken, faces))
     return out
 

@@ -219,6 +219,41 @@ def open_fraction(x_rest: np.ndarray, x: np.ndarray, spring_nodes: np.ndarray,
     return float(opening.sum() / (along.sum() * cell_size))
 
 
+def cracked_area_fraction(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
+                          cell_size: float, axis: int, value: float,
+                          pixel_cm: float = 0.25) -> float:
+    """The cracked fraction of a plane face (x[axis] = value) read at a fixed physical
+    resolution: the face is cut into square pixels of side ``pixel_cm`` from its lower corner
+    (the last row and column cut short where the face is not a whole number of pixels), and
+    a pixel counts as cracked when the middle of a broken spring lying in the face falls in
+    it (ties go to the pixel above: floor). The fraction of cracked pixels, weighted by their
+    area. Unlike ``FaceStats.cracked_fraction`` (broken springs over the face's springs,
+    which for one fixed crack line scales as h: the line cuts ~L / h of ~A / h^2 springs), it
+    does not change with the lattice for a crack pattern that does not: a band of parallel
+    cuts narrower than a pixel is one cracked strip, as a photograph at that resolution
+    shows it."""
+    tol = 1e-6 * cell_size
+    on = np.abs(x_rest[:, axis] - value) < tol
+    a, b = spring_nodes[:, 0], spring_nodes[:, 1]
+    in_face = on[a] & on[b]
+    if not in_face.any():
+        return 0.0
+    u, v = (ax for ax in range(3) if ax != axis)
+    face = x_rest[on]
+    lo = face[:, [u, v]].min(0)
+    ext = face[:, [u, v]].max(0) - lo
+    counts = np.maximum(1, np.ceil(ext / pixel_cm - 1e-9).astype(np.int64))
+    cut = in_face & broken
+    mid = 0.5 * (x_rest[a[cut]] + x_rest[b[cut]])[:, [u, v]] - lo
+    idx = np.minimum(np.floor(mid / pixel_cm + 1e-9).astype(np.int64), counts - 1)
+    marked = np.zeros(counts, dtype=bool)
+    marked[idx[:, 0], idx[:, 1]] = True
+    # pixel sides along each axis (the last one cut short to the face's edge)
+    sides = [np.minimum(pixel_cm, e - pixel_cm * np.arange(c)) for e, c in zip(ext, counts)]
+    area = np.outer(sides[0], sides[1])
+    return float(area[marked].sum() / area.sum())
+
+
 def deepest_crack(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
                   faces: list[tuple[int, float]]) -> float:
     """Depth [cm] of the deepest broken spring below the drying faces ``faces`` [(axis,
