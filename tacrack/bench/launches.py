@@ -6,7 +6,14 @@ it holds the kernels' own time) and what Taichi's Python wrapper spends around i
 checks and packing, per launch). cProfile slows Python code down, so the share it reports
 is an upper bound of the share in a run without it.
 
-    python -m tacrack.bench launches [--cells 24] [--hours 16]
+    python -m tacrack.bench launches [--cells 24] [--hours 16] [--solver default|local]
+
+``--solver default`` (the default): the cube scene as `python -m tacrack.demo cube` runs it
+(sequential breaking, 0.1 h, multigrid); ``local``: the cube with the local policy, 0.25 h and
+block-Jacobi (``scenes.local_cube``, the cube's default before the speed-accuracy chart, which
+the first table of docs/benchmarks.md's "Fewer launches" measured). Kernels are compiled
+before the profiled run (a tiny cube to 12 h, then the same cube to 1 h), so compiles do not
+count as launch overhead.
 """
 from __future__ import annotations
 
@@ -17,12 +24,16 @@ import pstats
 import time
 
 
-def measure(cells: int, hours: float) -> dict:
-    from tacrack.scenes import local_cube, with_changes
+def measure(cells: int, hours: float, solver: str = "default") -> dict:
+    from tacrack.scenes import get_scene, local_cube, with_changes
     from tacrack.simulation import Simulation
-    Simulation(with_changes(local_cube("tiny"), hours=12.0, frame_every_h=12.0)).run()  # compile
-    cfg = with_changes(local_cube("default"), cell_size=4.0 / cells, hours=hours,
+    scene = {"default": lambda preset: get_scene("cube", preset), "local": local_cube}[solver]
+    # compile first: the break rounds' kernels on the tiny cube, the solver's (the multigrid
+    # cycle's depend on the hierarchy's depth) on this cube
+    Simulation(with_changes(scene("tiny"), hours=12.0, frame_every_h=12.0)).run()
+    cfg = with_changes(scene("default"), cell_size=4.0 / cells, hours=hours,
                        frame_every_h=hours)
+    Simulation(with_changes(cfg, hours=1.0, frame_every_h=1.0)).run()
     sim = Simulation(cfg)
     prof = cProfile.Profile()
     t0 = time.perf_counter()
@@ -35,7 +46,8 @@ def measure(cells: int, hours: float) -> dict:
     calls = sum(n for n, _ in native)
     native_s = sum(t for _, t in native)
     wrapped_s = sum(v[3] for k, v in stats.items() if k[2] == "wrapped" and "kernel_impl" in k[0])
-    return {"cells": cells, "hours": hours, "wall_s": round(wall, 1), "launches": calls,
+    return {"solver": solver, "cells": cells, "hours": hours, "wall_s": round(wall, 1),
+            "launches": calls,
             "kernel_calls_s": round(wrapped_s, 1), "native_launch_s": round(native_s, 1),
             "python_overhead_share": round((wrapped_s - native_s) / wall, 3),
             "cg_iterations": sum(f.cg_iterations for f in res.frames),
@@ -47,5 +59,10 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cells", type=int, default=24)
     ap.add_argument("--hours", type=float, default=16.0)
+    ap.add_argument("--solver", choices=("default", "local"), default="default",
+                    help="the cube scene's own solver settings, or the local policy's "
+                         "(scenes.local_cube)")
     args = ap.parse_args(argv)
-    print(json.dumps(measure(args.cells, args.hours)))
+    if args.cells < 2 or args.hours <= 0:
+        ap.error("--cells must be at least 2 and --hours positive")
+    print(json.dumps(measure(args.cells, args.hours, args.solver)))
