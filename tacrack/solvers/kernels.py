@@ -534,6 +534,63 @@ def cg_start(r: nd, precond: nd, z: nd, p: nd, u: nd, partial: nd) -> ti.f64:
 
 
 @ti.kernel
+def cg_start_dev(rhs: nd, r: nd, precond: nd, z: nd, p: nd, u: nd, partial: nd, scal: nd,
+                 eta2: ti.f64) -> ti.f64:
+    """``cg_start`` for the device-scalar PCG, with what the host did around it in one
+    launch: r = rhs, u = 0, z = P r, p = z, and the device scalars set running (r.z, the
+    target eta2 r.z, the rest 0). Returns r . z (the same sum as ``cg_start``)."""
+    n = r.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            ri = rhs[i]
+            r[i] = ri
+            zi = _precond(precond, i, ri)
+            z[i] = zi
+            p[i] = zi
+            u[i] = ti.Vector([0.0, 0.0, 0.0])
+            acc += ri.dot(zi)
+        partial[blk, 0] = acc
+    rz = _block_sum(partial, nb, 0)
+    for k in range(scal.shape[0]):
+        scal[k] = 0.0
+    scal[CG_RZ] = rz
+    scal[CG_TARGET] = eta2 * rz
+    return rz
+
+
+@ti.kernel
+def pcg_reset(rhs: nd, r: nd, u: nd, scal: nd):
+    """A PCG solve's start before its first preconditioner application, one launch:
+    r = rhs, u = 0, the device scalars 0 (running)."""
+    for i in r:
+        r[i] = rhs[i]
+        u[i] = ti.Vector([0.0, 0.0, 0.0])
+    for k in range(scal.shape[0]):
+        scal[k] = 0.0
+
+
+@ti.kernel
+def pcg_begin(r: nd, z: nd, p: nd, partial: nd, scal: nd, eta2: ti.f64) -> ti.f64:
+    """After z = B r: p = z and the device scalars' r.z and target eta2 r.z (the others left
+    as ``pcg_reset`` set them), one launch. Returns r . z (the sum of ``dot_vec``)."""
+    n = r.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            acc += r[i].dot(z[i])
+        partial[blk, 0] = acc
+    for i in p:
+        p[i] = z[i]
+    rz = _block_sum(partial, nb, 0)
+    scal[CG_RZ] = rz
+    scal[CG_TARGET] = eta2 * rz
+    return rz
+
+
+@ti.kernel
 def cg_update(alpha: ti.f64, rz_old: ti.f64, u: nd, p: nd, r: nd, q: nd, precond: nd, z: nd,
               partial: nd) -> ti.f64:
     """One fused PCG update: u += alpha p; r -= alpha q; z = P r; p = z + (r.z / rz_old) p.

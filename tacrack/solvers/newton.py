@@ -24,7 +24,6 @@ import math
 import os
 from dataclasses import dataclass, field
 
-import numpy as np
 import taichi as ti
 
 from tacrack.solvers import kernels as K
@@ -222,13 +221,17 @@ class NewtonPCG:
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
         if self.multigrid is not None:
             return self._pcg_multigrid(rhs, eta, damp)
-        r.copy_from(rhs)
-        rz = K.cg_start(r, self.precond, z, p, u, mech.partial)
+        if self.check_every:  # the start and the device scalars in one launch
+            rz = K.cg_start_dev(rhs, r, self.precond, z, p, u, mech.partial, self.cg_scalars,
+                                eta * eta)
+        else:
+            r.copy_from(rhs)
+            rz = K.cg_start(r, self.precond, z, p, u, mech.partial)
         self.host_syncs += 1
         if rz <= 0.0:
             return u, 0, False
         if self.check_every:
-            return self._pcg_device(rz, eta, damp)
+            return self._pcg_device(damp)
         target = (eta * eta) * rz
         it = 0
         while it < self.settings.max_cg:
@@ -244,17 +247,15 @@ class NewtonPCG:
             rz = rz_new
         return u, it, False
 
-    def _pcg_device(self, rz: float, eta: float, damp: float):
+    def _pcg_device(self, damp: float):
         """The PCG loop with alpha, beta and the stopping test on the device
-        (``kernels.cg_iterations_dev``): the host looks at the scalars every ``check_every``
-        launches, and launches past the stop do nothing, so the iterates are those of the
-        host loop. Returns (u, iterations, met negative curvature)."""
+        (``kernels.cg_iterations_dev``; its scalars set by ``kernels.cg_start_dev``): the
+        host looks at the scalars every ``check_every`` launches, and launches past the stop
+        do nothing, so the iterates are those of the host loop. Returns (u, iterations, met
+        negative curvature)."""
         mech, scal = self.mech, self.cg_scalars
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
-        init = np.zeros(8)
-        init[K.CG_RZ], init[K.CG_TARGET] = rz, (eta * eta) * rz
-        scal.from_numpy(init)
-        launched, s = 0, init
+        launched, s = 0, None
         # CG_UNROLL iterations per launch where the looks at the scalars fall on whole
         # launches (and never past max_cg); single ones otherwise: the same iterates
         unroll = K.CG_UNROLL if self.check_every % K.CG_UNROLL == 0 else 1
@@ -285,18 +286,12 @@ class NewtonPCG:
         met negative curvature)."""
         mech, scal, mg = self.mech, self.cg_scalars, self.multigrid
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
-        r.copy_from(rhs)
-        K.zero_vec(u)
-        init = np.zeros(8)
-        scal.from_numpy(init)  # running: the cycle's kernels act
+        K.pcg_reset(rhs, r, u, scal)  # r = rhs, u = 0, scalars 0: running, the cycle acts
         mg.apply(r, z, self.precond, scal)
-        rz = mech.dot(r, z)
+        rz = K.pcg_begin(r, z, p, mech.partial, scal, eta * eta)  # p = z, the scalars set
         self.host_syncs += 1
         if rz <= 0.0:
             return u, 0, False
-        p.copy_from(z)
-        init[K.CG_RZ], init[K.CG_TARGET] = rz, (eta * eta) * rz
-        scal.from_numpy(init)
         # the first look after as many iterations as the last solve took, then after gaps of
         # MG_UNROLL, 2 MG_UNROLL, ... up to check_every (0: after every launch): few syncs and
         # few iterations past the stop; these do nothing, so the schedule never changes the
@@ -307,7 +302,7 @@ class NewtonPCG:
         unroll = MG_UNROLL if self.check_every else 1
         look = max(1, min(mg.last_iterations, every)) if self.check_every else 1
         gap = unroll
-        launched, s = 0, init
+        launched, s = 0, None
         while launched < self.settings.max_cg:
             k = unroll if launched + unroll <= self.settings.max_cg else 1
             mg.iterate(p, q, u, r, z, self.precond, scal, damp, unroll=k)
