@@ -140,7 +140,10 @@ def _run(cfg, folder, **info) -> dict:
     sim = Simulation(cfg, out_dir=folder)
     sim.run()
     s = stats(folder)
-    return dict(**info, wall_s=time.time() - t0,
+    # steps whose breaks hit solver.max_breaks_per_step: their fracture was cut short (the
+    # rest deferred to the next step), so a study should raise the cap until this is 0
+    capped = sum(f.break_cap_hit for f in sim.result.frames)
+    return dict(**info, wall_s=time.time() - t0, capped_frames=int(capped),
                 moisture_s=sum(f.moisture_s for f in sim.result.frames),
                 springs=sim.lattice.spring_count, first_break_h=sim.result.first_break_h,
                 at={str(k): v for k, v in s.items()})
