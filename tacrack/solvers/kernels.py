@@ -533,6 +533,19 @@ def cg_start(r: nd, precond: nd, z: nd, p: nd, u: nd, partial: nd) -> ti.f64:
     return _block_sum(partial, nb, 0)
 
 
+@ti.func
+def _dot_blocks(a: ti.template(), b: ti.template(), partial: ti.template()):
+    """a . b per block of BLOCK nodes into partial[:, 0]; returns the block count."""
+    n = a.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    for blk in range(nb):
+        acc = 0.0
+        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+            acc += a[i].dot(b[i])
+        partial[blk, 0] = acc
+    return nb
+
+
 @ti.kernel
 def cg_start_dev(rhs: nd, r: nd, precond: nd, z: nd, p: nd, u: nd, partial: nd, scal: nd,
                  eta2: ti.f64) -> ti.f64:
@@ -575,13 +588,7 @@ def pcg_reset(rhs: nd, r: nd, u: nd, scal: nd):
 def pcg_begin(r: nd, z: nd, p: nd, partial: nd, scal: nd, eta2: ti.f64) -> ti.f64:
     """After z = B r: p = z and the device scalars' r.z and target eta2 r.z (the others left
     as ``pcg_reset`` set them), one launch. Returns r . z (the sum of ``dot_vec``)."""
-    n = r.shape[0]
-    nb = (n + BLOCK - 1) // BLOCK
-    for blk in range(nb):
-        acc = 0.0
-        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-            acc += r[i].dot(z[i])
-        partial[blk, 0] = acc
+    nb = _dot_blocks(r, z, partial)
     for i in p:
         p[i] = z[i]
     rz = _block_sum(partial, nb, 0)
@@ -627,13 +634,7 @@ def axpy_to(out: nd, x: nd, alpha: ti.f64, u: nd):
 @ti.kernel
 def dot_vec(a: nd, b: nd, partial: nd) -> ti.f64:
     """a . b over nodes (deterministic)."""
-    n = a.shape[0]
-    nb = (n + BLOCK - 1) // BLOCK
-    for blk in range(nb):
-        acc = 0.0
-        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-            acc += a[i].dot(b[i])
-        partial[blk, 0] = acc
+    nb = _dot_blocks(a, b, partial)
     return _block_sum(partial, nb, 0)
 
 
