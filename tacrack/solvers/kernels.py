@@ -576,7 +576,8 @@ def cg_start_dev(rhs: nd, r: nd, precond: nd, z: nd, p: nd, u: nd, partial: nd, 
 @ti.kernel
 def pcg_reset(rhs: nd, r: nd, u: nd, scal: nd):
     """A PCG solve's start before its first preconditioner application, one launch:
-    r = rhs, u = 0, the device scalars 0 (running)."""
+    r = rhs, u = 0, the device scalars 0 (running). (u is zeroed in a kernel: ``Ndarray.fill``
+    on a vector ndarray compiles a new kernel at every call in Taichi 1.7.)"""
     for i in r:
         r[i] = rhs[i]
         u[i] = ti.Vector([0.0, 0.0, 0.0])
@@ -614,14 +615,6 @@ def cg_update(alpha: ti.f64, rz_old: ti.f64, u: nd, p: nd, r: nd, q: nd, precond
     for i in z:
         p[i] = z[i] + partial[nb, 1] * p[i]
     return rz
-
-
-@ti.kernel
-def zero_vec(a: nd):
-    """a = 0 (``Ndarray.fill`` on a vector ndarray compiles a new kernel at every call in
-    Taichi 1.7: one per PCG solve, 7 s of a 32-cube run)."""
-    for i in a:
-        a[i] = ti.Vector([0.0, 0.0, 0.0])
 
 
 @ti.kernel

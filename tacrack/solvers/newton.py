@@ -292,12 +292,11 @@ class NewtonPCG:
         self.host_syncs += 1
         if rz <= 0.0:
             return u, 0, False
-        # the first look after as many iterations as the last solve took, then after gaps of
-        # MG_UNROLL, 2 MG_UNROLL, ... up to check_every (0: after every launch): few syncs and
-        # few iterations past the stop; these do nothing, so the schedule never changes the
-        # iterates
-        # (with check_every: MG_UNROLL iterations per launch, single ones near max_cg; the
-        # looks fall at the first launch end at or past each look point)
+        # MG_UNROLL iterations per launch (single ones near max_cg); the first look at the
+        # first launch end at or past as many iterations as the last solve took, then after
+        # gaps of MG_UNROLL, 2 MG_UNROLL, ... up to check_every (0: one iteration per launch,
+        # a look after each): few syncs and few iterations past the stop; these do nothing,
+        # so the schedule never changes the iterates
         every = self.check_every or 1
         unroll = MG_UNROLL if self.check_every else 1
         look = max(1, min(mg.last_iterations, every)) if self.check_every else 1
