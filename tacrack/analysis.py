@@ -231,7 +231,8 @@ def cracked_area_fraction(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: 
     which for one fixed crack line scales as h: the line cuts ~L / h of ~A / h^2 springs), it
     does not change with the lattice for a crack pattern that does not: a band of parallel
     cuts narrower than a pixel is one cracked strip, as a photograph at that resolution
-    shows it."""
+    shows it. The pixels cover the face's bounding rectangle (a rectangular face: the face
+    itself; any other shape counts its rectangle's corners as uncracked area)."""
     tol = 1e-6 * cell_size
     on = np.abs(x_rest[:, axis] - value) < tol
     a, b = spring_nodes[:, 0], spring_nodes[:, 1]
