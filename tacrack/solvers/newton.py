@@ -33,9 +33,11 @@ _DEBUG = bool(os.environ.get("TACRACK_DEBUG"))
 """TACRACK_DEBUG=1 prints every Newton iteration (residual, step, CG count, damping)"""
 
 
-MG_UNROLL = 4
-"""multigrid PCG iterations per launch (the device-scalar loop; the same iterates as one per
-launch, fewer launches: docs/benchmarks.md, "Fewer launches")"""
+MG_UNROLL = 1
+"""multigrid PCG iterations per launch (the device-scalar loop; any value gives the same
+iterates). 4 cuts the default cube's launches by a fifth but its unrolled V-cycle takes ~55 s
+more to compile (uncached, the 24-cube), more than it saves in a run: docs/benchmarks.md,
+"Fewer launches"."""
 
 
 class RelaxationError(RuntimeError):
