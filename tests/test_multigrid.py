@@ -246,31 +246,26 @@ def test_fewer_iterations_than_block_jacobi_on_a_16_cube():
 def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch, cycle):
     """The tiny cube to 13 h (past the onset: break rounds, the hierarchy reused across them)
     with multigrid: the host loop (cg_check_every = 0) and the device-scalar loop (16) give the
-    same positions, breaks and iteration counts bit for bit (the device one also with four
-    iterations per launch, ``newton.MG_UNROLL`` = 4), the device one with few round
+    same positions, breaks and iteration counts bit for bit, the device one with few round
     trips (at most 3 per Newton step plus one per 16 CG iterations); the run breaks springs
     like block-Jacobi's (the count within a quarter: different iterates pick different first
     breaks); and the hierarchy served many solves (under a tenth as many setups). 2^3 first
     aggregates, so that the tiny cube's cycle has a block-CSR level above the dense one."""
-    from tacrack.solvers import newton as N
     monkeypatch.setattr(MG, "FIRST", 2)
     runs = {}
-    for pc, every, unroll in (("multigrid", 0, 1), ("multigrid", 16, 1), ("multigrid", 16, 4),
-                              ("jacobi", 16, 1)):
-        monkeypatch.setattr(N, "MG_UNROLL", unroll)  # 4 PCG iterations per launch: the same
+    for pc, every in (("multigrid", 0), ("multigrid", 16), ("jacobi", 16)):
         cfg = with_changes(local_cube("tiny"), hours=13.0,
                            **{"solver.cg_check_every": every, "solver.preconditioner": pc,
                               "solver.multigrid_cycle": cycle})
         sim = Simulation(cfg)
-        runs[pc, every, unroll] = (sim, sim.run())
-    (h, rh), (d, rd) = runs["multigrid", 0, 1], runs["multigrid", 16, 1]
-    for other, ro in (d, rd), runs["multigrid", 16, 4]:
-        assert np.array_equal(h.state.pull("x"), other.state.pull("x"))
-        assert np.array_equal(h.state.spring_alive, other.state.spring_alive)
-        assert [f.cg_iterations for f in rh.frames] == [f.cg_iterations for f in ro.frames]
+        runs[pc, every] = (sim, sim.run())
+    (h, rh), (d, rd) = runs["multigrid", 0], runs["multigrid", 16]
+    assert np.array_equal(h.state.pull("x"), d.state.pull("x"))
+    assert np.array_equal(h.state.spring_alive, d.state.spring_alive)
+    assert [f.cg_iterations for f in rh.frames] == [f.cg_iterations for f in rd.frames]
     broken = len(rd.broken_set())
     assert broken > 0
-    bj = len(runs["jacobi", 16, 1][1].broken_set())
+    bj = len(runs["jacobi", 16][1].broken_set())
     assert abs(broken - bj) <= 0.25 * bj
     cg = sum(f.cg_iterations for f in rd.frames)
     newton = sum(f.relax_iterations for f in rd.frames)

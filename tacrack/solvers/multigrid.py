@@ -196,7 +196,7 @@ _KERNELS = {}
 
 
 def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
-                 iterate: bool, post: bool = True, additive: int = 0, unroll: int = 1):
+                 iterate: bool, post: bool = True, additive: int = 0):
     """The V-cycle (``iterate`` False: z = B r) or one whole PCG iteration with it (True: the
     tangent product q = A p, u += alpha p, r -= alpha q, z = B r, r.z, the stopping test and
     p = z + beta p) in ONE kernel, for a hierarchy of ``levels`` coarse levels (the last one
@@ -210,18 +210,12 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
     control only). ``additive`` 1: the finest level additive (the module docstring; no fine
     residual, pre- or post-smoothing passes); 2: every level additive (each level's x = c D^-1 b
     plus the prolongated correction from below, no block-CSR pass; the benchmark's variant
-    only, docs/benchmarks.md section 7). ``unroll`` (with ``iterate``): that many PCG
-    iterations one after the other in the one launch (unrolled at compile time; each
-    iteration's loops do nothing once the scalars say stopped, so the iterates are those of
-    single launches, bit for bit, and fewer launches pay the Python-side launch cost)."""
-    if unroll != 1 and not iterate:
-        raise ValueError("cycle_kernel: unroll needs iterate")
+    only, docs/benchmarks.md section 7)."""
     coarse_add = int(additive) >= 2 and levels > 0
     additive = int(additive) >= 1 and levels > 0
     if coarse_add:
         degree = 1
-    key = (levels, degree_fine, degree, float(ratio), iterate, post, additive, coarse_add,
-           int(unroll))
+    key = (levels, degree_fine, degree, float(ratio), iterate, post, additive, coarse_add)
     if key in _KERNELS:
         return _KERNELS[key]
     c0f, stf = chebyshev(degree_fine, ratio)
@@ -238,189 +232,188 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                  parent: nd, coff: nd, children: nd, ro: nd, col: nd, sym: nd, val: nd,
                  dinv: nd, prol: nd, ainv: nd, cw: nd, table_z: ti.f64, table_x_max: ti.f64,
                  contact_k: ti.f64, damp: ti.f64):
-        for _rep in ti.static(range(unroll)):  # unroll > 1: that many PCG iterations
-            n = x.shape[0]
-            nb = (n + BLOCK - 1) // BLOCK
-            if ti.static(iterate):  # q = A p (the exact tangent), p.q, the curvature test
-                K._tangent_pass_dev(p, q, x, node_mass, node_fixed, anchor_k, csr_offset,
-                                    csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
-                                    partial, scal, table_z, table_x_max, contact_k, damp)
-            if ti.static(additive):
-                # the CG update and the fine smoother z = c D^-1 r (a node pass), then the
-                # restriction P0^T F r over the aggregates' members (the rigid motions from the
-                # arms, F the current masks) and the first smoothing step of level 1
-                for i in r:
-                    if scal[_STATE] == 0.0:
-                        if ti.static(iterate):
-                            _cg_update(i, u, p, r, q, scal)
-                        z[i] = c0f * K._precond(precond, i, r[i])
+        n = x.shape[0]
+        nb = (n + BLOCK - 1) // BLOCK
+        if ti.static(iterate):  # q = A p (the exact tangent), p.q, the curvature test
+            K._tangent_pass_dev(p, q, x, node_mass, node_fixed, anchor_k, csr_offset,
+                                csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
+                                partial, scal, table_z, table_x_max, contact_k, damp)
+        if ti.static(additive):
+            # the CG update and the fine smoother z = c D^-1 r (a node pass), then the
+            # restriction P0^T F r over the aggregates' members (the rigid motions from the
+            # arms, F the current masks) and the first smoothing step of level 1
+            for i in r:
+                if scal[_STATE] == 0.0:
+                    if ti.static(iterate):
+                        _cg_update(i, u, p, r, q, scal)
+                    z[i] = c0f * K._precond(precond, i, r[i])
+            for a in range(meta[0], meta[1]):
+                if scal[_STATE] == 0.0:
+                    y = ti.Vector.zero(ti.f64, 6)
+                    for t in range(coff[a], coff[a + 1]):
+                        i = children[t]
+                        rm = K._mask(r[i], node_fixed[i])
+                        tq = arm0[i].cross(rm)
+                        y += ti.Vector([rm[0], rm[1], rm[2], tq[0], tq[1], tq[2]])
+                    _restricted(a, y, levels > 1, c0c, dinv, cw)
+        if ti.static(not additive):
+            # fine level, pre-smoothing: the first Chebyshev step (with the CG update)
+            for i in r:
+                if scal[_STATE] == 0.0:
+                    if ti.static(iterate):
+                        _cg_update(i, u, p, r, q, scal)
+                    ri = r[i]
+                    fw[_FR, i] = ri
+                    di = c0f * K._precond(precond, i, ri)
+                    fw[0, i] = di
+                    z[i] = di
+        for k in ti.static(range(degree_fine - 1 if not additive else 0)):
+            for i in r:
+                if scal[_STATE] == 0.0:
+                    ri = fw[_FR, i] - _psd_row_w(i, fw, k % 2, x, node_mass, node_fixed,
+                                                 anchor_k, csr_offset, csr_neighbour,
+                                                 csr_spring, spring_dir, spring_ha, spring_hb,
+                                                 table_z, table_x_max, contact_k, damp)
+                    fw[_FR, i] = ri
+                    di = stf[k][0] * fw[k % 2, i] + stf[k][1] * K._precond(precond, i, ri)
+                    fw[(k + 1) % 2, i] = di
+                    z[i] += di
+        if ti.static(levels > 0):
+            if ti.static(not additive):
+                # restriction of the fine residual r - A z (computed per aggregate member)
+                # and the first smoothing step of level 1
                 for a in range(meta[0], meta[1]):
                     if scal[_STATE] == 0.0:
                         y = ti.Vector.zero(ti.f64, 6)
                         for t in range(coff[a], coff[a + 1]):
                             i = children[t]
-                            rm = K._mask(r[i], node_fixed[i])
-                            tq = arm0[i].cross(rm)
-                            y += ti.Vector([rm[0], rm[1], rm[2], tq[0], tq[1], tq[2]])
+                            res = r[i] - _psd_row(i, z, x, node_mass, node_fixed, anchor_k,
+                                                  csr_offset, csr_neighbour, csr_spring,
+                                                  spring_dir, spring_ha, spring_hb, table_z,
+                                                  table_x_max, contact_k, damp)
+                            y += prol0[i].transpose() @ res
                         _restricted(a, y, levels > 1, c0c, dinv, cw)
-            if ti.static(not additive):
-                # fine level, pre-smoothing: the first Chebyshev step (with the CG update)
-                for i in r:
-                    if scal[_STATE] == 0.0:
-                        if ti.static(iterate):
-                            _cg_update(i, u, p, r, q, scal)
-                        ri = r[i]
-                        fw[_FR, i] = ri
-                        di = c0f * K._precond(precond, i, ri)
-                        fw[0, i] = di
-                        z[i] = di
-            for k in ti.static(range(degree_fine - 1 if not additive else 0)):
-                for i in r:
-                    if scal[_STATE] == 0.0:
-                        ri = fw[_FR, i] - _psd_row_w(i, fw, k % 2, x, node_mass, node_fixed,
-                                                     anchor_k, csr_offset, csr_neighbour,
-                                                     csr_spring, spring_dir, spring_ha, spring_hb,
-                                                     table_z, table_x_max, contact_k, damp)
-                        fw[_FR, i] = ri
-                        di = stf[k][0] * fw[k % 2, i] + stf[k][1] * K._precond(precond, i, ri)
-                        fw[(k + 1) % 2, i] = di
-                        z[i] += di
-            if ti.static(levels > 0):
-                if ti.static(not additive):
-                    # restriction of the fine residual r - A z (computed per aggregate member)
-                    # and the first smoothing step of level 1
-                    for a in range(meta[0], meta[1]):
+            # down the block-CSR levels
+            for lv in ti.static(range(nbsr)):
+                for k in ti.static(range(degree - 1)):
+                    for g in range(meta[lv], meta[lv + 1]):
                         if scal[_STATE] == 0.0:
-                            y = ti.Vector.zero(ti.f64, 6)
-                            for t in range(coff[a], coff[a + 1]):
-                                i = children[t]
-                                res = r[i] - _psd_row(i, z, x, node_mass, node_fixed, anchor_k,
-                                                      csr_offset, csr_neighbour, csr_spring,
-                                                      spring_dir, spring_ha, spring_hb, table_z,
-                                                      table_x_max, contact_k, damp)
-                                y += prol0[i].transpose() @ res
-                            _restricted(a, y, levels > 1, c0c, dinv, cw)
-                # down the block-CSR levels
-                for lv in ti.static(range(nbsr)):
+                            cw[_X, g] += _cheb_step(g, k, stc[k][0], stc[k][1], ro, col, sym,
+                                                    val, cw, dinv)
+                for a in range(meta[lv + 1], meta[lv + 2]):
+                    if scal[_STATE] == 0.0:
+                        y = ti.Vector.zero(ti.f64, 6)
+                        for t in range(coff[a], coff[a + 1]):
+                            c = children[t]
+                            if ti.static(coarse_add):
+                                y += prol[c].transpose() @ cw[_B, c]
+                            else:
+                                res = cw[_B, c] - _bsr_row(c, ro, col, sym, val, cw, _X)
+                                y += prol[c].transpose() @ res
+                        _restricted(a, y, lv + 1 < nbsr, c0c, dinv, cw)
+            # the coarsest level: x = A^+ b
+            for g in range(meta[levels - 1], meta[levels]):
+                if scal[_STATE] == 0.0:
+                    s = meta[levels - 1]
+                    y = ti.Vector.zero(ti.f64, 6)
+                    for h in range(s, meta[levels]):
+                        y += ainv[g - s, h - s] @ cw[_B, h]
+                    cw[_X, g] = y
+            # up the block-CSR levels: prolongation, then post-smoothing
+            for lv in ti.static(rev):
+                for g in range(meta[lv], meta[lv + 1]):
+                    if scal[_STATE] == 0.0:
+                        cw[_X, g] += prol[g] @ cw[_X, parent[g]]
+                if ti.static(post and not coarse_add):
+                    for g in range(meta[lv], meta[lv + 1]):
+                        if scal[_STATE] == 0.0:
+                            rg = cw[_B, g] - _bsr_row(g, ro, col, sym, val, cw, _X)
+                            cw[_R, g] = rg
+                            cw[_D, g] = c0c * (dinv[g] @ rg)
                     for k in ti.static(range(degree - 1)):
                         for g in range(meta[lv], meta[lv + 1]):
                             if scal[_STATE] == 0.0:
-                                cw[_X, g] += _cheb_step(g, k, stc[k][0], stc[k][1], ro, col, sym,
-                                                        val, cw, dinv)
-                    for a in range(meta[lv + 1], meta[lv + 2]):
-                        if scal[_STATE] == 0.0:
-                            y = ti.Vector.zero(ti.f64, 6)
-                            for t in range(coff[a], coff[a + 1]):
-                                c = children[t]
-                                if ti.static(coarse_add):
-                                    y += prol[c].transpose() @ cw[_B, c]
-                                else:
-                                    res = cw[_B, c] - _bsr_row(c, ro, col, sym, val, cw, _X)
-                                    y += prol[c].transpose() @ res
-                            _restricted(a, y, lv + 1 < nbsr, c0c, dinv, cw)
-                # the coarsest level: x = A^+ b
-                for g in range(meta[levels - 1], meta[levels]):
-                    if scal[_STATE] == 0.0:
-                        s = meta[levels - 1]
-                        y = ti.Vector.zero(ti.f64, 6)
-                        for h in range(s, meta[levels]):
-                            y += ainv[g - s, h - s] @ cw[_B, h]
-                        cw[_X, g] = y
-                # up the block-CSR levels: prolongation, then post-smoothing
-                for lv in ti.static(rev):
-                    for g in range(meta[lv], meta[lv + 1]):
-                        if scal[_STATE] == 0.0:
-                            cw[_X, g] += prol[g] @ cw[_X, parent[g]]
-                    if ti.static(post and not coarse_add):
+                                d = _cheb_step(g, k, stc[k][0], stc[k][1], ro, col, sym, val,
+                                               cw, dinv)
+                                if ti.static(k == 0):
+                                    cw[_X, g] += cw[_D, g]
+                                cw[_X, g] += d
+                    if ti.static(degree == 1):
                         for g in range(meta[lv], meta[lv + 1]):
                             if scal[_STATE] == 0.0:
-                                rg = cw[_B, g] - _bsr_row(g, ro, col, sym, val, cw, _X)
-                                cw[_R, g] = rg
-                                cw[_D, g] = c0c * (dinv[g] @ rg)
-                        for k in ti.static(range(degree - 1)):
-                            for g in range(meta[lv], meta[lv + 1]):
-                                if scal[_STATE] == 0.0:
-                                    d = _cheb_step(g, k, stc[k][0], stc[k][1], ro, col, sym, val,
-                                                   cw, dinv)
-                                    if ti.static(k == 0):
-                                        cw[_X, g] += cw[_D, g]
-                                    cw[_X, g] += d
-                        if ti.static(degree == 1):
-                            for g in range(meta[lv], meta[lv + 1]):
-                                if scal[_STATE] == 0.0:
-                                    cw[_X, g] += cw[_D, g]
-                if ti.static(additive):
-                    # the fine level: z += P0 x over the aggregates' members (the current masks),
-                    # with r.z summed per aggregate (in a fixed order)
-                    for a in range(meta[0], meta[1]):
-                        if scal[_STATE] == 0.0:
-                            c = cw[_X, a]
-                            ct = ti.Vector([c[0], c[1], c[2]])
-                            cr = ti.Vector([c[3], c[4], c[5]])
-                            acc = 0.0
-                            for t in range(coff[a], coff[a + 1]):
-                                i = children[t]
-                                zi = z[i] + K._mask(ct + cr.cross(arm0[i]), node_fixed[i])
-                                z[i] = zi
-                                if ti.static(iterate):
-                                    acc += r[i].dot(zi)
+                                cw[_X, g] += cw[_D, g]
+            if ti.static(additive):
+                # the fine level: z += P0 x over the aggregates' members (the current masks),
+                # with r.z summed per aggregate (in a fixed order)
+                for a in range(meta[0], meta[1]):
+                    if scal[_STATE] == 0.0:
+                        c = cw[_X, a]
+                        ct = ti.Vector([c[0], c[1], c[2]])
+                        cr = ti.Vector([c[3], c[4], c[5]])
+                        acc = 0.0
+                        for t in range(coff[a], coff[a + 1]):
+                            i = children[t]
+                            zi = z[i] + K._mask(ct + cr.cross(arm0[i]), node_fixed[i])
+                            z[i] = zi
                             if ti.static(iterate):
-                                partial[a, 0] = acc
-                else:
-                    # the fine level: prolongation (masked: the hierarchy may predate the masks)
-                    for i in z:
-                        if scal[_STATE] == 0.0:
-                            z[i] += K._mask(prol0[i] @ cw[_X, parent0[i]], node_fixed[i])
-                if ti.static(post and not additive):
-                    for i in r:
-                        if scal[_STATE] == 0.0:
-                            ri = r[i] - _psd_row(i, z, x, node_mass, node_fixed, anchor_k,
-                                                 csr_offset, csr_neighbour, csr_spring, spring_dir,
-                                                 spring_ha, spring_hb, table_z, table_x_max,
-                                                 contact_k, damp)
-                            fw[_FR, i] = ri
-                            fw[0, i] = c0f * K._precond(precond, i, ri)
-                    for k in ti.static(range(degree_fine - 1)):
-                        for i in r:
-                            if scal[_STATE] == 0.0:
-                                ri = fw[_FR, i] - _psd_row_w(i, fw, k % 2, x, node_mass, node_fixed,
-                                                             anchor_k, csr_offset, csr_neighbour,
-                                                             csr_spring, spring_dir, spring_ha,
-                                                             spring_hb, table_z, table_x_max,
-                                                             contact_k, damp)
-                                fw[_FR, i] = ri
-                                di = (stf[k][0] * fw[k % 2, i]
-                                      + stf[k][1] * K._precond(precond, i, ri))
-                                fw[(k + 1) % 2, i] = di
-                                if ti.static(k == 0):
-                                    z[i] += fw[0, i]
-                                z[i] += di
-                    if ti.static(degree_fine == 1):
-                        for i in z:
-                            if scal[_STATE] == 0.0:
-                                z[i] += fw[0, i]
-            if ti.static(iterate):  # r.z (deterministic blocks), the stopping test, p = z + beta p
-                nsum = nb
-                if ti.static(additive):  # summed per aggregate above
-                    nsum = meta[1] - meta[0]
-                else:
-                    for blk in range(nb):
-                        if scal[_STATE] == 0.0:
-                            acc = 0.0
-                            for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
-                                acc += r[i].dot(z[i])
-                            partial[blk, 0] = acc
-                if scal[_STATE] == 0.0:
-                    rz = K._block_sum(partial, nsum, 0)
-                    partial[nb, 1] = rz / scal[K.CG_RZ]
-                    scal[K.CG_RZ] = rz
-                    scal[K.CG_ITERS] += 1.0
-                    if rz <= scal[K.CG_TARGET]:
-                        scal[_STATE] = 1.0
-                        partial[nb, 1] = 0.0
+                                acc += r[i].dot(zi)
+                        if ti.static(iterate):
+                            partial[a, 0] = acc
+            else:
+                # the fine level: prolongation (masked: the hierarchy may predate the masks)
                 for i in z:
                     if scal[_STATE] == 0.0:
-                        p[i] = z[i] + partial[nb, 1] * p[i]
+                        z[i] += K._mask(prol0[i] @ cw[_X, parent0[i]], node_fixed[i])
+            if ti.static(post and not additive):
+                for i in r:
+                    if scal[_STATE] == 0.0:
+                        ri = r[i] - _psd_row(i, z, x, node_mass, node_fixed, anchor_k,
+                                             csr_offset, csr_neighbour, csr_spring, spring_dir,
+                                             spring_ha, spring_hb, table_z, table_x_max,
+                                             contact_k, damp)
+                        fw[_FR, i] = ri
+                        fw[0, i] = c0f * K._precond(precond, i, ri)
+                for k in ti.static(range(degree_fine - 1)):
+                    for i in r:
+                        if scal[_STATE] == 0.0:
+                            ri = fw[_FR, i] - _psd_row_w(i, fw, k % 2, x, node_mass, node_fixed,
+                                                         anchor_k, csr_offset, csr_neighbour,
+                                                         csr_spring, spring_dir, spring_ha,
+                                                         spring_hb, table_z, table_x_max,
+                                                         contact_k, damp)
+                            fw[_FR, i] = ri
+                            di = (stf[k][0] * fw[k % 2, i]
+                                  + stf[k][1] * K._precond(precond, i, ri))
+                            fw[(k + 1) % 2, i] = di
+                            if ti.static(k == 0):
+                                z[i] += fw[0, i]
+                            z[i] += di
+                if ti.static(degree_fine == 1):
+                    for i in z:
+                        if scal[_STATE] == 0.0:
+                            z[i] += fw[0, i]
+        if ti.static(iterate):  # r.z (deterministic blocks), the stopping test, p = z + beta p
+            nsum = nb
+            if ti.static(additive):  # summed per aggregate above
+                nsum = meta[1] - meta[0]
+            else:
+                for blk in range(nb):
+                    if scal[_STATE] == 0.0:
+                        acc = 0.0
+                        for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
+                            acc += r[i].dot(z[i])
+                        partial[blk, 0] = acc
+            if scal[_STATE] == 0.0:
+                rz = K._block_sum(partial, nsum, 0)
+                partial[nb, 1] = rz / scal[K.CG_RZ]
+                scal[K.CG_RZ] = rz
+                scal[K.CG_ITERS] += 1.0
+                if rz <= scal[K.CG_TARGET]:
+                    scal[_STATE] = 1.0
+                    partial[nb, 1] = 0.0
+            for i in z:
+                if scal[_STATE] == 0.0:
+                    p[i] = z[i] + partial[nb, 1] * p[i]
 
     _KERNELS[key] = mg_cycle
     return mg_cycle
@@ -794,11 +787,10 @@ class Multigrid:
             self.last_stale = True
 
     # --- the cycle ---------------------------------------------------------------------------
-    def _launch(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True,
-                unroll=1):
+    def _launch(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True):
         mech, md, dv = self.mech, self.mech.model.dev, self.dev
         kern = cycle_kernel(len(self.levels), self.degree_fine, self.degree, self.ratio,
-                            iterate=iterate, post=post, additive=self.additive, unroll=unroll)
+                            iterate=iterate, post=post, additive=self.additive)
         kern(p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass, mech.node_fixed,
              mech.anchor_k_eff, md.csr_offset, md.csr_neighbour, md.csr_spring, mech.spring_dir,
              mech.spring_ha, mech.spring_hb, self.fw, self.prol0, self.arm0, dv["parent0"],
@@ -813,8 +805,6 @@ class Multigrid:
         unsymmetric cycle without post-smoothing, for the tests only)."""
         self._launch(False, r, r, r, r, z, precond, self.mech.partial, scal, self.damp, post)
 
-    def iterate(self, p, q, u, r, z, precond, scal, damp, unroll: int = 1):
-        """``unroll`` whole device-scalar PCG iterations with z = B r, one launch
-        (``cycle_kernel``)."""
-        self._launch(True, p, q, u, r, z, precond, self.mech.partial, scal, damp,
-                     unroll=unroll)
+    def iterate(self, p, q, u, r, z, precond, scal, damp):
+        """One whole device-scalar PCG iteration with z = B r, one launch (``cycle_kernel``)."""
+        self._launch(True, p, q, u, r, z, precond, self.mech.partial, scal, damp)

@@ -33,13 +33,6 @@ _DEBUG = bool(os.environ.get("TACRACK_DEBUG"))
 """TACRACK_DEBUG=1 prints every Newton iteration (residual, step, CG count, damping)"""
 
 
-MG_UNROLL = 1
-"""multigrid PCG iterations per launch (the device-scalar loop; any value gives the same
-iterates). 4 cuts the default cube's launches by a fifth but its unrolled V-cycle takes ~55 s
-more to compile (uncached, the 24-cube), more than it saves in a run: docs/benchmarks.md,
-"Fewer launches"."""
-
-
 class RelaxationError(RuntimeError):
     """A Newton solve did not reach its tolerance within its iteration cap."""
 
@@ -282,10 +275,9 @@ class NewtonPCG:
 
     def _pcg_multigrid(self, rhs, eta: float, damp: float):
         """The PCG with one multigrid V-cycle as z = B r (``tacrack.solvers.multigrid``): the
-        device-scalar loop, ``MG_UNROLL`` iterations per launch, looked at first after the
-        last solve's count then after doubling gaps up to ``check_every`` (0: one iteration
-        per launch, looked at after every one; the same iterates). Returns (u, iterations,
-        met negative curvature)."""
+        device-scalar loop, one launch per iteration, looked at first after the last solve's
+        count then after doubling gaps up to ``check_every`` (0: after every one; the same
+        iterates). Returns (u, iterations, met negative curvature)."""
         mech, scal, mg = self.mech, self.cg_scalars, self.multigrid
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
         K.pcg_reset(rhs, r, u, scal)  # r = rhs, u = 0, scalars 0: running, the cycle acts
@@ -294,25 +286,21 @@ class NewtonPCG:
         self.host_syncs += 1
         if rz <= 0.0:
             return u, 0, False
-        # MG_UNROLL iterations per launch (single ones near max_cg); the first look at the
-        # first launch end at or past as many iterations as the last solve took, then after
-        # gaps of MG_UNROLL, 2 MG_UNROLL, ... up to check_every (0: one iteration per launch,
-        # a look after each): few syncs and few iterations past the stop; these do nothing,
-        # so the schedule never changes the iterates
+        # the first look after as many launches as the last solve took, then after gaps of
+        # 1, 2, 4, ... up to check_every (0: after every launch): few syncs and few launches
+        # past the stop; these do nothing, so the schedule never changes the iterates
         every = self.check_every or 1
-        unroll = MG_UNROLL if self.check_every else 1
         look = max(1, min(mg.last_iterations, every)) if self.check_every else 1
-        gap = unroll
+        gap = 1
         launched, s = 0, None
         while launched < self.settings.max_cg:
-            k = unroll if launched + unroll <= self.settings.max_cg else 1
-            mg.iterate(p, q, u, r, z, self.precond, scal, damp, unroll=k)
-            launched += k
-            if launched >= look or launched == self.settings.max_cg:
+            mg.iterate(p, q, u, r, z, self.precond, scal, damp)  # one launch per iteration
+            launched += 1
+            if launched == look or launched == self.settings.max_cg:
                 s = scal.to_numpy()
                 self.host_syncs += 1
                 if s[K.CG_STATE] != 0.0:
                     break
-                look, gap = launched + gap, min(2 * gap, every)
+                look, gap = look + gap, min(2 * gap, every)
         mg.last_iterations = int(s[K.CG_ITERS])
         return u, int(s[K.CG_ITERS]), bool(s[K.CG_STATE] == 3.0)
