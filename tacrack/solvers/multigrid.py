@@ -62,6 +62,7 @@ import numpy as np
 import taichi as ti
 
 from tacrack.solvers import kernels as K
+from tacrack.solvers.graphs import Repeat
 
 nd = ti.types.ndarray()
 _STATE = K.CG_STATE
@@ -565,6 +566,8 @@ class Multigrid:
         self.setups = 0
         self.setup_seconds = 0.0
         self.launches = 0
+        self._repeats = {}
+        """the graphs that launch the iteration kernel many times (``iterate``)"""
         self.solves = 0
         self.last_iterations = 1
         """the last PCG solve's iterations (where the next one first looks at its scalars)"""
@@ -787,15 +790,20 @@ class Multigrid:
             self.last_stale = True
 
     # --- the cycle ---------------------------------------------------------------------------
-    def _launch(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True):
+    def _kernel_args(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True):
         mech, md, dv = self.mech, self.mech.model.dev, self.dev
         kern = cycle_kernel(len(self.levels), self.degree_fine, self.degree, self.ratio,
                             iterate=iterate, post=post, additive=self.additive)
-        kern(p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass, mech.node_fixed,
-             mech.anchor_k_eff, md.csr_offset, md.csr_neighbour, md.csr_spring, mech.spring_dir,
-             mech.spring_ha, mech.spring_hb, self.fw, self.prol0, self.arm0, dv["parent0"],
-             dv["meta"], dv["parent"], dv["coff"], dv["children"], dv["ro"], dv["col"], dv["sym"],
-             dv["val"], dv["dinv"], dv["prol"], dv["ainv"], dv["cw"], *mech.table_args(), damp)
+        return kern, (p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass,
+                      mech.node_fixed, mech.anchor_k_eff, md.csr_offset, md.csr_neighbour,
+                      md.csr_spring, mech.spring_dir, mech.spring_ha, mech.spring_hb, self.fw,
+                      self.prol0, self.arm0, dv["parent0"], dv["meta"], dv["parent"], dv["coff"],
+                      dv["children"], dv["ro"], dv["col"], dv["sym"], dv["val"], dv["dinv"],
+                      dv["prol"], dv["ainv"], dv["cw"], *mech.table_args(), damp)
+
+    def _launch(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True):
+        kern, args = self._kernel_args(iterate, p, q, u, r, z, precond, partial, scal, damp, post)
+        kern(*args)
         self.launches += 1
 
     def apply(self, r, z, precond, scal, *, post=True):
@@ -805,6 +813,17 @@ class Multigrid:
         unsymmetric cycle without post-smoothing, for the tests only)."""
         self._launch(False, r, r, r, r, z, precond, self.mech.partial, scal, self.damp, post)
 
-    def iterate(self, p, q, u, r, z, precond, scal, damp):
-        """One whole device-scalar PCG iteration with z = B r, one launch (``cycle_kernel``)."""
-        self._launch(True, p, q, u, r, z, precond, self.mech.partial, scal, damp)
+    def iterate(self, p, q, u, r, z, precond, scal, damp, count: int = 1):
+        """``count`` whole device-scalar PCG iterations with z = B r, one launch each
+        (``cycle_kernel``). More than one go through compute graphs (``graphs.Repeat``):
+        the same launches in the same order, from one Python call per power of two."""
+        if count == 1:
+            self._launch(True, p, q, u, r, z, precond, self.mech.partial, scal, damp)
+            return
+        kern, args = self._kernel_args(True, p, q, u, r, z, precond, self.mech.partial, scal,
+                                       damp)
+        rep = self._repeats.get(kern)
+        if rep is None:
+            rep = self._repeats[kern] = Repeat(kern)
+        rep(count, *args)
+        self.launches += count

@@ -255,14 +255,22 @@ class NewtonPCG:
         # launches (and never past max_cg); single ones otherwise: the same iterates
         unroll = K.CG_UNROLL if self.check_every % K.CG_UNROLL == 0 else 1
         while launched < self.settings.max_cg:
-            many = unroll > 1 and launched + unroll <= self.settings.max_cg
-            mech.cg_iterations(p, q, u, r, self.precond, z, damp, scal, unrolled=many)
-            launched += unroll if many else 1
-            if launched % self.check_every == 0 or launched == self.settings.max_cg:
-                s = scal.to_numpy()
-                self.host_syncs += 1
-                if s[K.CG_STATE] != 0.0:
-                    break
+            # the iterations up to the next look (the next multiple of check_every, or max_cg)
+            # in as few calls as the launches allow
+            look = min((launched // self.check_every + 1) * self.check_every,
+                       self.settings.max_cg)
+            many, single = divmod(look - launched, unroll) if unroll > 1 else (0, look - launched)
+            if many:
+                mech.cg_iterations(p, q, u, r, self.precond, z, damp, scal, unrolled=True,
+                                   count=many)
+            if single:
+                mech.cg_iterations(p, q, u, r, self.precond, z, damp, scal, unrolled=False,
+                                   count=single)
+            launched = look
+            s = scal.to_numpy()
+            self.host_syncs += 1
+            if s[K.CG_STATE] != 0.0:
+                break
         return u, int(s[K.CG_ITERS]), bool(s[K.CG_STATE] == 3.0)
 
     def forget_history(self):
@@ -294,13 +302,14 @@ class NewtonPCG:
         gap = 1
         launched, s = 0, None
         while launched < self.settings.max_cg:
-            mg.iterate(p, q, u, r, z, self.precond, scal, damp)  # one launch per iteration
-            launched += 1
-            if launched == look or launched == self.settings.max_cg:
-                s = scal.to_numpy()
-                self.host_syncs += 1
-                if s[K.CG_STATE] != 0.0:
-                    break
-                look, gap = look + gap, min(2 * gap, every)
+            # one launch per iteration, the launches up to the next look in one call
+            count = min(look, self.settings.max_cg) - launched
+            mg.iterate(p, q, u, r, z, self.precond, scal, damp, count=count)
+            launched += count
+            s = scal.to_numpy()
+            self.host_syncs += 1
+            if s[K.CG_STATE] != 0.0:
+                break
+            look, gap = look + gap, min(2 * gap, every)
         mg.last_iterations = int(s[K.CG_ITERS])
         return u, int(s[K.CG_ITERS]), bool(s[K.CG_STATE] == 3.0)

@@ -16,6 +16,7 @@ import taichi as ti
 
 from tacrack.model import Model
 from tacrack.solvers import kernels as K
+from tacrack.solvers.graphs import Repeat
 from tacrack.state import State
 
 
@@ -38,6 +39,8 @@ class Mechanics:
 
     def __init__(self, model: Model, state: State, *, precision: str = "f64"):
         self.model, self.state = model, state
+        self._repeats = {}
+        """compute graphs that launch the PCG kernels many times (``cg_iterations``)"""
         n, s = model.node_count, model.spring_count
         self.node_count, self.spring_count = n, s
         if precision not in PRECISIONS:
@@ -212,14 +215,24 @@ class Mechanics:
                             self.spring_ha, self.spring_hb, self.partial, scal,
                             *self.table_args(), damp)
 
-    def cg_iterations(self, p, q, u, r, precond, z, damp: float, scal, *, unrolled: bool):
-        """One (``unrolled``: ``kernels.CG_UNROLL``) iteration(s) of the device-scalar PCG in
-        one launch: the tangent pass then the update pass (``kernels._make_cg_iterations``)."""
+    def cg_iterations(self, p, q, u, r, precond, z, damp: float, scal, *, unrolled: bool,
+                      count: int = 1):
+        """``count`` launches of one (``unrolled``: ``kernels.CG_UNROLL``) iteration(s) of the
+        device-scalar PCG each: the tangent pass then the update pass
+        (``kernels._make_cg_iterations``). More than one launch go through compute graphs
+        (``graphs.Repeat``): the same launches, one Python call per power of two."""
         m = self.model.dev
         kern = K.cg_iterations_dev if unrolled else K.cg_iteration_dev
-        kern(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
-             m.csr_neighbour, m.csr_spring, self.spring_dir, self.spring_ha, self.spring_hb,
-             u, r, precond, z, self.partial, scal, *self.table_args(), damp)
+        args = (p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
+                m.csr_neighbour, m.csr_spring, self.spring_dir, self.spring_ha, self.spring_hb,
+                u, r, precond, z, self.partial, scal, *self.table_args(), damp)
+        if count == 1:
+            kern(*args)
+            return
+        rep = self._repeats.get(kern)
+        if rep is None:
+            rep = self._repeats[kern] = Repeat(kern)
+        rep(count, *args)
 
     def omega2_bound(self) -> float:
         """Gershgorin bound of omega_max^2 [1/s^2] from the current stiffnesses."""

@@ -1,0 +1,86 @@
+"""A kernel launched many times in a row, as Taichi compute graphs (``ti.graph``).
+
+Taichi 1.7's Python launch path costs about 65 us plus 5.5 us per ndarray argument on this
+project's CPU (``python -m tacrack.bench launches --graph-micro``), before the kernel runs;
+the multigrid PCG iteration has 38 arguments, so its launch costs more than the kernel
+itself on a small lattice. A compiled graph that dispatches the same kernel G times takes
+its arguments once, as a dict, and launches from C++: about 25 us plus 1 us per argument per
+dispatch. The kernel is the one a direct call compiles (``Kernel.ensure_compiled`` with
+arguments of the same types), so the results are the same bit for bit; the launches run in
+the same order.
+
+``Repeat(kernel)(count, *args)`` launches ``kernel(*args)`` ``count`` times: as graphs of
+1, 2, 4, ... dispatches (the binary digits of ``count``), built on first use for the
+arguments' types and kept.
+"""
+from __future__ import annotations
+
+import taichi as ti
+from taichi.lang._ndarray import Ndarray
+from taichi.lang.matrix import MatrixNdarray, VectorNdarray
+
+MAX_POWER = 5
+"""the largest graph dispatches 2**MAX_POWER launches"""
+
+
+def _ndarray_dtype(value):
+    if isinstance(value, MatrixNdarray):
+        return ti.types.matrix(value.n, value.m, value.dtype)
+    if isinstance(value, VectorNdarray):
+        return ti.types.vector(value.n, value.dtype)
+    return value.dtype
+
+
+class Repeat:
+    """``kernel`` (a ``@ti.kernel`` taking ndarrays and scalars, no templates) launched
+    ``count`` times in a row through compute graphs."""
+
+    def __init__(self, kernel):
+        self.kernel = kernel
+        primal = kernel._primal
+        self.names = [a.name for a in primal.arguments]
+        self.annotations = [a.annotation for a in primal.arguments]
+        self._graphs = {}
+        self.graph_runs = 0
+        """graph runs so far (each one Python call, however many launches it holds)"""
+
+    def _signature(self, args):
+        return tuple((_ndarray_dtype(a).to_string() if hasattr(_ndarray_dtype(a), "to_string")
+                      else str(_ndarray_dtype(a)), len(a.shape)) if isinstance(a, Ndarray)
+                     else None for a in args)
+
+    def _symbols(self, args):
+        out = []
+        for name, anno, a in zip(self.names, self.annotations, args):
+            if isinstance(a, Ndarray):
+                out.append(ti.graph.Arg(ti.graph.ArgKind.NDARRAY, name, dtype=_ndarray_dtype(a),
+                                        ndim=len(a.shape)))
+            else:
+                out.append(ti.graph.Arg(ti.graph.ArgKind.SCALAR, name, dtype=anno))
+        return out
+
+    def _graph(self, sig, power, args):
+        key = (sig, power)
+        g = self._graphs.get(key)
+        if g is None:
+            symbols = self._symbols(args)
+            builder = ti.graph.GraphBuilder()
+            for _ in range(1 << power):
+                builder.dispatch(self.kernel, *symbols)
+            g = self._graphs[key] = builder.compile()
+        return g
+
+    def __call__(self, count: int, *args):
+        if len(args) != len(self.names):
+            raise TypeError(f"{len(self.names)} arguments expected, {len(args)} given")
+        if count <= 0:
+            return
+        sig = self._signature(args)
+        named = {n: (float(a) if isinstance(a, float) else a) for n, a in zip(self.names, args)}
+        power = MAX_POWER
+        while count:
+            while (1 << power) > count:
+                power -= 1
+            self._graph(sig, power, args).run(named)
+            self.graph_runs += 1
+            count -= 1 << power
