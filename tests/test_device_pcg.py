@@ -37,3 +37,20 @@ def test_device_scalars_give_the_host_loops_iterates_and_few_round_trips():
     assert host.stepper.newton.host_syncs >= 2 * cg  # the host loop: two per iteration
     print(f"\nCG {cg} in {solves} solves; round trips: host {host.stepper.newton.host_syncs}, "
           f"device (k = 16) {syncs}")
+
+
+def test_the_look_at_the_scalars_reads_the_same_on_every_backend():
+    """``NewtonPCG._look`` reads two elements on the CPU and copies the whole scalar array
+    elsewhere (one synchronisation on a GPU): forced onto the copy here, the run is the same
+    bit for bit with the same round trips (reference: the CPU's element reads)."""
+    runs = []
+    for cpu in (True, False):
+        cfg = with_changes(local_cube("tiny"), hours=13.0)
+        sim = Simulation(cfg)
+        sim.stepper.newton._cpu = cpu
+        runs.append((sim, sim.run()))
+    (a, ra), (b, rb) = runs
+    assert np.array_equal(a.state.pull("x"), b.state.pull("x"))
+    assert [f.cg_iterations for f in ra.frames] == [f.cg_iterations for f in rb.frames]
+    assert a.stepper.newton.host_syncs == b.stepper.newton.host_syncs > 0
+    assert len(ra.broken_set()) > 0

@@ -11,7 +11,9 @@ the same order.
 
 ``Repeat(kernel)(count, *args)`` launches ``kernel(*args)`` ``count`` times: as graphs of
 1, 2, 4, ... dispatches (the binary digits of ``count``), built on first use for the
-arguments' types and kept.
+arguments' types and kept; ``repeat(kernel)`` is the process's one ``Repeat`` of a kernel,
+``launch(kernel, *args)`` one launch through it. Kernels that return a value cannot run in
+a graph (the solver's reductions stay direct calls).
 """
 from __future__ import annotations
 
@@ -38,16 +40,27 @@ class Repeat:
     def __init__(self, kernel):
         self.kernel = kernel
         primal = kernel._primal
+        if primal.return_type is not None:
+            raise ValueError(f"{primal.func.__name__} returns a value: a graph cannot")
+        if any(not isinstance(a.annotation, ti.types.ndarray_type.NdarrayType)
+               and a.annotation not in (ti.f64, ti.f32, ti.i32, ti.i64)
+               for a in primal.arguments):
+            raise ValueError(f"{primal.func.__name__}: only ndarray and scalar arguments")
         self.names = [a.name for a in primal.arguments]
         self.annotations = [a.annotation for a in primal.arguments]
+        self._convert = [None if isinstance(anno, ti.types.ndarray_type.NdarrayType)
+                         else (float if anno in (ti.f64, ti.f32) else int)
+                         for anno in self.annotations]
+        """per argument: how a scalar is passed (as its annotation says: a Python int given
+        for an f64 must reach the graph as a float)"""
         self._graphs = {}
         self.graph_runs = 0
         """graph runs so far (each one Python call, however many launches it holds)"""
 
-    def _signature(self, args):
-        return tuple((_ndarray_dtype(a).to_string() if hasattr(_ndarray_dtype(a), "to_string")
-                      else str(_ndarray_dtype(a)), len(a.shape)) if isinstance(a, Ndarray)
-                     else None for a in args)
+    @staticmethod
+    def _signature(args):
+        return tuple((type(a), a.dtype, getattr(a, "n", 0), getattr(a, "m", 0), len(a.shape))
+                     if isinstance(a, Ndarray) else None for a in args)
 
     def _symbols(self, args):
         out = []
@@ -76,7 +89,8 @@ class Repeat:
         if count <= 0:
             return
         sig = self._signature(args)
-        named = {n: (float(a) if isinstance(a, float) else a) for n, a in zip(self.names, args)}
+        named = {n: (a if conv is None else conv(a))
+                 for n, conv, a in zip(self.names, self._convert, args)}
         power = MAX_POWER
         while count:
             while (1 << power) > count:
@@ -84,3 +98,20 @@ class Repeat:
             self._graph(sig, power, args).run(named)
             self.graph_runs += 1
             count -= 1 << power
+
+
+_REPEATS: dict = {}
+
+
+def repeat(kernel) -> Repeat:
+    """The process's one ``Repeat`` of ``kernel`` (its graphs built once)."""
+    rep = _REPEATS.get(kernel)
+    if rep is None:
+        rep = _REPEATS[kernel] = Repeat(kernel)
+    return rep
+
+
+def launch(kernel, *args):
+    """``kernel(*args)`` once, through a one-dispatch graph: about a third of a direct
+    launch's Python-side cost at 20-40 arguments. Only for kernels that return nothing."""
+    repeat(kernel)(1, *args)

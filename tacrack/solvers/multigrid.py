@@ -62,7 +62,7 @@ import numpy as np
 import taichi as ti
 
 from tacrack.solvers import kernels as K
-from tacrack.solvers.graphs import Repeat
+from tacrack.solvers import graphs
 
 nd = ti.types.ndarray()
 _STATE = K.CG_STATE
@@ -566,8 +566,6 @@ class Multigrid:
         self.setups = 0
         self.setup_seconds = 0.0
         self.launches = 0
-        self._repeats = {}
-        """the graphs that launch the iteration kernel many times (``iterate``)"""
         self.solves = 0
         self.last_iterations = 1
         """the last PCG solve's iterations (where the next one first looks at its scalars)"""
@@ -803,7 +801,7 @@ class Multigrid:
 
     def _launch(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True):
         kern, args = self._kernel_args(iterate, p, q, u, r, z, precond, partial, scal, damp, post)
-        kern(*args)
+        graphs.launch(kern, *args)
         self.launches += 1
 
     def apply(self, r, z, precond, scal, *, post=True):
@@ -815,15 +813,9 @@ class Multigrid:
 
     def iterate(self, p, q, u, r, z, precond, scal, damp, count: int = 1):
         """``count`` whole device-scalar PCG iterations with z = B r, one launch each
-        (``cycle_kernel``). More than one go through compute graphs (``graphs.Repeat``):
-        the same launches in the same order, from one Python call per power of two."""
-        if count == 1:
-            self._launch(True, p, q, u, r, z, precond, self.mech.partial, scal, damp)
-            return
+        (``cycle_kernel``), through compute graphs (``graphs.Repeat``): the same launches in
+        the same order, one Python call per power of two."""
         kern, args = self._kernel_args(True, p, q, u, r, z, precond, self.mech.partial, scal,
                                        damp)
-        rep = self._repeats.get(kern)
-        if rep is None:
-            rep = self._repeats[kern] = Repeat(kern)
-        rep(count, *args)
+        graphs.repeat(kern)(count, *args)
         self.launches += count

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import taichi as ti
 
+from tacrack.solvers import graphs
 from tacrack.solvers import kernels as K
 from tacrack.solvers.ops import Mechanics
 
@@ -126,6 +127,8 @@ class NewtonPCG:
             raise ValueError(f"unknown preconditioner {settings.preconditioner!r}")
         self.cg_scalars = (ti.ndarray(ti.f64, shape=8) if self.check_every or self.multigrid
                            else None)
+        self._cpu = ti.lang.impl.current_cfg().arch == ti.cpu
+        """whether the scalars are host memory (``_look``)"""
         self.host_syncs = 0
         """host round trips the PCG made (counted for the GPU path's benchmark)"""
 
@@ -169,7 +172,7 @@ class NewtonPCG:
             judge = problem.judge(slope, phi)
             alpha, accepted = 1.0, False
             for _ in range(12):
-                K.axpy_to(self.x_trial, mech.x, alpha, u)
+                graphs.launch(K.axpy_to, self.x_trial, mech.x, alpha, u)
                 mech.geometry(self.x_trial)
                 phi_new = problem.objective(mech, self.x_trial)
                 if not judge or phi_new <= phi - 1e-4 * alpha * slope + 1e-13 * abs(phi):
@@ -242,6 +245,17 @@ class NewtonPCG:
             rz = rz_new
         return u, it, False
 
+    def _look(self, scal):
+        """One look at the device PCG's scalars (one host round trip): (state, a function
+        giving the iteration count). On the CPU backend two element reads (12 us each; the
+        count read only once the solve has stopped, a memory read there), elsewhere one copy
+        of the whole array (``to_numpy``: one synchronisation with the device)."""
+        self.host_syncs += 1
+        if self._cpu:
+            return scal[K.CG_STATE], lambda: int(scal[K.CG_ITERS])
+        s = scal.to_numpy()
+        return s[K.CG_STATE], lambda: int(s[K.CG_ITERS])
+
     def _pcg_device(self, damp: float):
         """The PCG loop with alpha, beta and the stopping test on the device
         (``kernels.cg_iterations_dev``; its scalars set by ``kernels.cg_start_dev``): the
@@ -250,7 +264,7 @@ class NewtonPCG:
         negative curvature)."""
         mech, scal = self.mech, self.cg_scalars
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
-        launched, s = 0, None
+        launched, state, iters = 0, 0.0, None
         # CG_UNROLL iterations per launch where the looks at the scalars fall on whole
         # launches (and never past max_cg); single ones otherwise: the same iterates
         unroll = K.CG_UNROLL if self.check_every % K.CG_UNROLL == 0 else 1
@@ -267,11 +281,10 @@ class NewtonPCG:
                 mech.cg_iterations(p, q, u, r, self.precond, z, damp, scal, unrolled=False,
                                    count=single)
             launched = look
-            s = scal.to_numpy()
-            self.host_syncs += 1
-            if s[K.CG_STATE] != 0.0:
+            state, iters = self._look(scal)
+            if state != 0.0:
                 break
-        return u, int(s[K.CG_ITERS]), bool(s[K.CG_STATE] == 3.0)
+        return u, iters(), bool(state == 3.0)
 
     def forget_history(self):
         """Drop what this solver carries from solve to solve beyond the state (the multigrid
@@ -288,7 +301,8 @@ class NewtonPCG:
         iterates). Returns (u, iterations, met negative curvature)."""
         mech, scal, mg = self.mech, self.cg_scalars, self.multigrid
         r, z, p, q, u = self.cg_r, self.cg_z, self.cg_p, self.cg_q, self.cg_u
-        K.pcg_reset(rhs, r, u, scal)  # r = rhs, u = 0, scalars 0: running, the cycle acts
+        # r = rhs, u = 0, scalars 0: running, the cycle acts
+        graphs.launch(K.pcg_reset, rhs, r, u, scal)
         mg.apply(r, z, self.precond, scal)
         rz = K.pcg_begin(r, z, p, mech.partial, scal, eta * eta)  # p = z, the scalars set
         self.host_syncs += 1
@@ -300,16 +314,15 @@ class NewtonPCG:
         every = self.check_every or 1
         look = max(1, min(mg.last_iterations, every)) if self.check_every else 1
         gap = 1
-        launched, s = 0, None
+        launched, state, iters = 0, 0.0, None
         while launched < self.settings.max_cg:
             # one launch per iteration, the launches up to the next look in one call
             count = min(look, self.settings.max_cg) - launched
             mg.iterate(p, q, u, r, z, self.precond, scal, damp, count=count)
             launched += count
-            s = scal.to_numpy()
-            self.host_syncs += 1
-            if s[K.CG_STATE] != 0.0:
+            state, iters = self._look(scal)
+            if state != 0.0:
                 break
             look, gap = look + gap, min(2 * gap, every)
-        mg.last_iterations = int(s[K.CG_ITERS])
-        return u, int(s[K.CG_ITERS]), bool(s[K.CG_STATE] == 3.0)
+        mg.last_iterations = iters()
+        return u, mg.last_iterations, bool(state == 3.0)

@@ -16,7 +16,7 @@ import taichi as ti
 
 from tacrack.model import Model
 from tacrack.solvers import kernels as K
-from tacrack.solvers.graphs import Repeat
+from tacrack.solvers import graphs
 from tacrack.state import State
 
 
@@ -39,8 +39,6 @@ class Mechanics:
 
     def __init__(self, model: Model, state: State, *, precision: str = "f64"):
         self.model, self.state = model, state
-        self._repeats = {}
-        """compute graphs that launch the PCG kernels many times (``cg_iterations``)"""
         n, s = model.node_count, model.spring_count
         self.node_count, self.spring_count = n, s
         if precision not in PRECISIONS:
@@ -136,12 +134,12 @@ class Mechanics:
         """Per-spring direction, tension, tangent, energy and ratio at x (default: the
         state's positions); ``clamp``: PSD tangent (see ``kernels.spring_geometry``)."""
         m, d = self.model.dev, self.state.dev
-        K.spring_geometry(self.x if x is None else x, m.spring_nodes, d["spring_alive"],
-                          m.spring_breakable, d["spring_k"], d["spring_rest"], m.spring_rest0,
-                          d["spring_ratio_a"], d["spring_threshold"], self.spring_dir,
-                          self.spring_tension, self.spring_ha, self.spring_hb,
-                          self.spring_energy, self.spring_ratio, int(clamp), *self._gauge_args(),
-                          *self._teeth_args())
+        graphs.launch(K.spring_geometry, self.x if x is None else x, m.spring_nodes,
+                      d["spring_alive"], m.spring_breakable, d["spring_k"], d["spring_rest"],
+                      m.spring_rest0, d["spring_ratio_a"], d["spring_threshold"],
+                      self.spring_dir, self.spring_tension, self.spring_ha, self.spring_hb,
+                      self.spring_energy, self.spring_ratio, int(clamp), *self._gauge_args(),
+                      *self._teeth_args())
 
     def _gauge_args(self):
         """(gauge_a, gauge_b, gauge_rest, use them) for the geometry kernel."""
@@ -195,9 +193,9 @@ class Mechanics:
     def block_jacobi(self, precond, damp: float):
         """Inverse diagonal 3x3 blocks of K + damp M into ``precond``."""
         m = self.model.dev
-        K.block_jacobi(self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
-                       m.csr_spring, self.spring_dir, self.spring_ha, self.spring_hb, precond,
-                       *self.table_args(), damp)
+        graphs.launch(K.block_jacobi, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
+                      m.csr_offset, m.csr_spring, self.spring_dir, self.spring_ha,
+                      self.spring_hb, precond, *self.table_args(), damp)
 
     def tangent_apply(self, p, q, damp: float) -> float:
         """q = (K + damp M) p; returns p . q."""
@@ -219,20 +217,14 @@ class Mechanics:
                       count: int = 1):
         """``count`` launches of one (``unrolled``: ``kernels.CG_UNROLL``) iteration(s) of the
         device-scalar PCG each: the tangent pass then the update pass
-        (``kernels._make_cg_iterations``). More than one launch go through compute graphs
-        (``graphs.Repeat``): the same launches, one Python call per power of two."""
+        (``kernels._make_cg_iterations``), through compute graphs (``graphs.Repeat``): the same
+        launches, one Python call per power of two."""
         m = self.model.dev
         kern = K.cg_iterations_dev if unrolled else K.cg_iteration_dev
         args = (p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
                 m.csr_neighbour, m.csr_spring, self.spring_dir, self.spring_ha, self.spring_hb,
                 u, r, precond, z, self.partial, scal, *self.table_args(), damp)
-        if count == 1:
-            kern(*args)
-            return
-        rep = self._repeats.get(kern)
-        if rep is None:
-            rep = self._repeats[kern] = Repeat(kern)
-        rep(count, *args)
+        graphs.repeat(kern)(count, *args)
 
     def omega2_bound(self) -> float:
         """Gershgorin bound of omega_max^2 [1/s^2] from the current stiffnesses."""
