@@ -36,8 +36,9 @@ def pcg_kernel_ms() -> float:
 
 
 def count_launches():
-    """Count every Taichi kernel launch of the process (``LAUNCHES[0]``): wraps
-    ``Kernel.launch_kernel`` (a Python call; its cost is noise against a launch's)."""
+    """Count every direct Taichi kernel launch of the process (``LAUNCHES[0]``; those
+    through graphs are ``graphs.DISPATCHES``): wraps ``Kernel.launch_kernel`` (a Python
+    call; its cost is noise against a launch's)."""
     from taichi.lang import kernel_impl
     kern = kernel_impl.Kernel
     if getattr(kern, "_tacrack_counted", False):
@@ -72,7 +73,8 @@ def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
         sim = Simulation(cfg, observers=[watch])
     finally:
         MG.Multigrid.__init__.__kwdefaults__.update(saved)
-    launches0 = LAUNCHES[0]
+    from tacrack.solvers import graphs
+    launches0 = LAUNCHES[0] + graphs.DISPATCHES[0]
     if PROFILE[0]:
         import taichi as ti
         ti.profiler.clear_kernel_profiler_info()
@@ -80,7 +82,7 @@ def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
     res = sim.run()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     pcg_ms = pcg_kernel_ms() if PROFILE[0] else 0.0
-    launches = LAUNCHES[0] - launches0
+    launches = LAUNCHES[0] + graphs.DISPATCHES[0] - launches0  # direct and through graphs
     newton = sum(f.relax_iterations for f in res.frames)
     cg = sum(f.cg_iterations for f in res.frames)
     mgo = sim.stepper.newton.multigrid

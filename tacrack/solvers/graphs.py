@@ -24,6 +24,10 @@ from taichi.lang.matrix import MatrixNdarray, VectorNdarray
 MAX_POWER = 5
 """the largest graph dispatches 2**MAX_POWER launches"""
 
+DISPATCHES = [0]
+"""kernel launches made through graphs in this process (benchmarks count them with the
+direct ones)"""
+
 
 def _ndarray_dtype(value):
     if isinstance(value, MatrixNdarray):
@@ -97,6 +101,7 @@ class Repeat:
                 power -= 1
             self._graph(sig, power, args).run(named)
             self.graph_runs += 1
+            DISPATCHES[0] += 1 << power
             count -= 1 << power
 
 
