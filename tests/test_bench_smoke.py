@@ -111,3 +111,22 @@ def test_memory_bench_counts_the_lattice_springs_and_inverts_its_budget():
         assert memory.springs_of(n) == build_box((n, n, n), 1.0, density=1.0).spring_count
     n = memory.largest_cube(100.0, 1e6, 1e9)
     assert 1e6 + 100.0 * memory.springs_of(n) <= 1e9 < 1e6 + 100.0 * memory.springs_of(n + 1)
+
+
+def test_launch_clocks_split_a_run_and_put_taichi_back():
+    """``bench launches`` (timer): the wrapper's time holds the native launches' (overhead
+    >= 0), the graph runs' native time is inside their own, the run's graph launches are
+    counted, and Taichi's call path and program object are restored after."""
+    from taichi.lang import impl, kernel_impl
+
+    from tacrack.bench import launches
+    call, prog = kernel_impl.Kernel.__call__, impl.get_runtime().prog
+    r = launches.measure(6, 12.0)
+    assert kernel_impl.Kernel.__call__ is call and impl.get_runtime().prog is prog
+    assert r["launches"] > 0 and r["graph_runs"] > 0 and r["cg_iterations"] > 0
+    assert r["native_launch_s"] <= r["kernel_calls_s"] + 0.05  # rounding to 0.1 s
+    assert 0.0 <= r["graph_native_s"] <= r["graph_s"] + 0.005
+    assert 0.0 <= r["python_overhead_share"] < 1.0
+    rows = launches.micro(arg_counts=(1, 3), launches=32)
+    assert [row["ndarray_args"] for row in rows] == [1, 3]
+    assert all(row[k] > 0 for row in rows for k in ("direct_us", "graph_1_us", "graph_16_us"))

@@ -58,6 +58,9 @@ def main(argv=None):
     p.add_argument("--out", default="docs/bench", help="folder for gpu.csv")
     args = p.parse_args(argv)
     import taichi as ti
+
+    from tacrack.solvers import graphs
+    graphs.forget()  # before the reset: a graph must not outlive its program
     ti.reset()
     ti.init(arch=getattr(ti, args.arch), default_fp=ti.f64, log_level=ti.WARN,
             offline_cache=True, device_memory_fraction=0.9)

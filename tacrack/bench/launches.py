@@ -14,6 +14,7 @@ launch runs the kernel, so it holds the kernels' own time):
 
     python -m tacrack.bench launches [--cells 24] [--hours 16] [--solver default|local]
                                      [--method timer|cprofile]
+    python -m tacrack.bench launches --micro   # launch cost against argument count
 
 ``--solver default`` (the default): the cube scene as `python -m tacrack.demo cube` runs it
 (sequential breaking, 0.1 h, multigrid); ``local``: the cube with the local policy, 0.25 h and
@@ -159,6 +160,51 @@ def measure(cells: int, hours: float, solver: str = "default", method: str = "ti
     return out
 
 
+def micro(arg_counts=(1, 10, 38), launches: int = 2000) -> list[dict]:
+    """Microseconds per launch of a kernel that does next to nothing (one loop over 64
+    elements) with 1 / 10 / 38 ndarray arguments: called directly, and through compute
+    graphs (``tacrack.solvers.graphs``) of 1 and 16 dispatches. The kernels are written to a
+    temporary module (Taichi reads a kernel's source from its file)."""
+    import importlib.util
+    import tempfile
+    from pathlib import Path
+
+    import taichi as ti
+
+    from tacrack.solvers import graphs
+    lines = ["import taichi as ti", "nd = ti.types.ndarray()"]
+    for k in arg_counts:
+        lines += ["@ti.kernel",
+                  f"def k{k}(" + ", ".join(f"a{i}: nd" for i in range(k)) + "):",
+                  "    for i in a0:", "        a0[i] += 1.0"]
+    folder = tempfile.mkdtemp(prefix="tacrack_launch_micro_")
+    path = Path(folder) / "launch_micro_kernels.py"
+    path.write_text("\n".join(lines) + "\n")
+    spec = importlib.util.spec_from_file_location("launch_micro_kernels", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    arrays = [ti.ndarray(ti.f64, shape=64) for _ in range(max(arg_counts))]
+
+    def per_launch(fn, calls, per_call=1):
+        fn()
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        ti.sync()
+        return (time.perf_counter() - t0) / (calls * per_call) * 1e6
+
+    rows = []
+    for k in arg_counts:
+        kern, args = getattr(mod, f"k{k}"), arrays[:k]
+        rep = graphs.Repeat(kern)
+        rows.append({"ndarray_args": k,
+                     "direct_us": round(per_launch(lambda: kern(*args), launches), 1),
+                     "graph_1_us": round(per_launch(lambda: rep(1, *args), launches), 1),
+                     "graph_16_us": round(per_launch(lambda: rep(16, *args), launches // 16,
+                                                     16), 1)})
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m tacrack.bench launches", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -169,7 +215,14 @@ def main(argv=None):
                          "(scenes.local_cube)")
     ap.add_argument("--method", choices=("timer", "cprofile"), default="timer",
                     help="clocks around the launches (default) or cProfile (an upper bound)")
+    ap.add_argument("--micro", action="store_true",
+                    help="only the launch cost of a near-empty kernel with 1 / 10 / 38 "
+                         "ndarray arguments, direct and through compute graphs")
     args = ap.parse_args(argv)
+    if args.micro:
+        for row in micro():
+            print(json.dumps(row))
+        return
     if args.cells < 2 or args.hours <= 0:
         ap.error("--cells must be at least 2 and --hours positive")
     print(json.dumps(measure(args.cells, args.hours, args.solver, args.method)))

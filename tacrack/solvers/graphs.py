@@ -1,7 +1,7 @@
 """A kernel launched many times in a row, as Taichi compute graphs (``ti.graph``).
 
 Taichi 1.7's Python launch path costs about 65 us plus 5.5 us per ndarray argument on this
-project's CPU (``python -m tacrack.bench launches --graph-micro``), before the kernel runs;
+project's CPU (``python -m tacrack.bench launches --micro``), before the kernel runs;
 the multigrid PCG iteration has 38 arguments, so its launch costs more than the kernel
 itself on a small lattice. A compiled graph that dispatches the same kernel G times takes
 its arguments once, as a dict, and launches from C++: about 25 us plus 1 us per argument per
@@ -18,6 +18,7 @@ a graph (the solver's reductions stay direct calls).
 from __future__ import annotations
 
 import taichi as ti
+from taichi.lang import impl
 from taichi.lang._ndarray import Ndarray
 from taichi.lang.matrix import MatrixNdarray, VectorNdarray
 
@@ -106,14 +107,29 @@ class Repeat:
 
 
 _REPEATS: dict = {}
+_PROGRAM = [None]
+"""the Taichi program the cached graphs were built in"""
 
 
 def repeat(kernel) -> Repeat:
     """The process's one ``Repeat`` of ``kernel`` (its graphs built once)."""
+    prog = impl.get_runtime().prog
+    if _PROGRAM[0] is None:
+        _PROGRAM[0] = prog
+    elif prog is not _PROGRAM[0]:
+        raise RuntimeError("Taichi was reset with compute graphs cached: call "
+                           "tacrack.solvers.graphs.forget() before ti.reset()")
     rep = _REPEATS.get(kernel)
     if rep is None:
         rep = _REPEATS[kernel] = Repeat(kernel)
     return rep
+
+
+def forget():
+    """Drop every cached graph; call it before ``ti.reset()`` (Taichi 1.7 crashes when a
+    graph outlives its program and a new program runs graphs: tests/test_graphs.py)."""
+    _REPEATS.clear()
+    _PROGRAM[0] = None
 
 
 def launch(kernel, *args):
