@@ -108,12 +108,13 @@ class Repeat:
 
 _REPEATS: dict = {}
 _PROGRAM = [None]
-"""the Taichi program the cached graphs were built in"""
+"""the Taichi runtime the cached graphs were built in (``ti.reset`` and ``ti.init`` make a
+new one)"""
 
 
 def repeat(kernel) -> Repeat:
     """The process's one ``Repeat`` of ``kernel`` (its graphs built once)."""
-    prog = impl.get_runtime().prog
+    prog = impl.get_runtime()
     if _PROGRAM[0] is None:
         _PROGRAM[0] = prog
     elif prog is not _PROGRAM[0]:
