@@ -69,9 +69,10 @@ def test_repeat_refuses_a_wrong_argument_count():
 
 def test_graphs_survive_a_new_taichi_program():
     """``graphs.forget()`` before ``ti.reset`` and a new ``ti.init`` (``bench gpu`` does
-    this): the next launch builds new graphs and gives the right numbers; without it,
-    ``repeat`` refuses with a clear error instead of crashing. In a subprocess, so this
-    session's Taichi is left alone."""
+    this): the next launch builds new graphs and gives the right numbers; a reset without it
+    falls back to direct launches, with the right numbers and no crash (a graph outliving
+    its program crashes Taichi 1.7). In a subprocess, so this session's Taichi is left
+    alone."""
     import subprocess
     import sys
     code = (
@@ -85,12 +86,16 @@ def test_graphs_survive_a_new_taichi_program():
         "    a.from_numpy(np.ones((4, 3))); b.from_numpy(np.full((4, 3), 2.0))\n"
         "    graphs.launch(K.axpy_to, o, a, 0.5, b)\n"
         "    assert np.array_equal(o.to_numpy(), np.full((4, 3), 2.0)), o.to_numpy()\n"
-        "ti.reset(); ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.ERROR)\n"
-        "try:\n"
-        "    graphs.repeat(K.axpy_to)\n"
-        "except RuntimeError as e:\n"
-        "    assert 'graphs.forget()' in str(e)\n"
-        "    print('ok')\n")
+        "assert isinstance(graphs.repeat(K.axpy_to), graphs.Repeat)\n"
+        "for _ in range(2):\n"
+        "    ti.reset(); ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.ERROR)\n"
+        "    a = ti.Vector.ndarray(3, ti.f64, shape=4); b = ti.Vector.ndarray(3, ti.f64, shape=4)\n"
+        "    o = ti.Vector.ndarray(3, ti.f64, shape=4)\n"
+        "    a.from_numpy(np.ones((4, 3))); b.from_numpy(np.full((4, 3), 2.0))\n"
+        "    graphs.repeat(K.axpy_to)(3, o, a, 0.5, b)\n"
+        "    assert np.array_equal(o.to_numpy(), np.full((4, 3), 2.0)), o.to_numpy()\n"
+        "    assert not isinstance(graphs.repeat(K.axpy_to), graphs.Repeat)\n"
+        "print('ok')\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]

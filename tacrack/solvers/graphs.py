@@ -106,31 +106,54 @@ class Repeat:
             count -= 1 << power
 
 
+class _Direct:
+    """``Repeat``'s stand-in once graphs are unsafe (``repeat``): direct launches."""
+
+    def __init__(self, kernel):
+        self.kernel = kernel
+        self.graph_runs = 0
+
+    def __call__(self, count: int, *args):
+        for _ in range(count):
+            self.kernel(*args)
+
+
 _REPEATS: dict = {}
-_PROGRAM = [None]
+_RUNTIME = [None]
 """the Taichi runtime the cached graphs were built in (``ti.reset`` and ``ti.init`` make a
 new one)"""
+_RETIRED: list = []
+"""graphs built in a runtime that has since been replaced, kept (never freed: see
+``repeat``)"""
+_UNSAFE = [False]
 
 
 def repeat(kernel) -> Repeat:
-    """The process's one ``Repeat`` of ``kernel`` (its graphs built once)."""
-    prog = impl.get_runtime()
-    if _PROGRAM[0] is None:
-        _PROGRAM[0] = prog
-    elif prog is not _PROGRAM[0]:
-        raise RuntimeError("Taichi was reset with compute graphs cached: call "
-                           "tacrack.solvers.graphs.forget() before ti.reset()")
+    """The process's one ``Repeat`` of ``kernel`` (its graphs built once). In Taichi 1.7 a
+    graph that outlives its program (``ti.reset`` or a new ``ti.init`` while graphs are
+    cached) crashes the process once a new program runs graphs, and freeing it afterwards
+    crashes too (tests/test_graphs.py). So ``forget()`` before a reset keeps graphs usable;
+    without it the old graphs are kept alive and every launch from then on is direct (the
+    same kernels and results, the Python-side cost of before)."""
+    runtime = impl.get_runtime()
+    if _RUNTIME[0] is None:
+        _RUNTIME[0] = runtime
+    elif runtime is not _RUNTIME[0]:
+        _RETIRED.append(dict(_REPEATS))
+        _REPEATS.clear()
+        _RUNTIME[0] = runtime
+        _UNSAFE[0] = True
     rep = _REPEATS.get(kernel)
     if rep is None:
-        rep = _REPEATS[kernel] = Repeat(kernel)
+        rep = _REPEATS[kernel] = _Direct(kernel) if _UNSAFE[0] else Repeat(kernel)
     return rep
 
 
 def forget():
-    """Drop every cached graph; call it before ``ti.reset()`` (Taichi 1.7 crashes when a
-    graph outlives its program and a new program runs graphs: tests/test_graphs.py)."""
+    """Drop every cached graph: call it before ``ti.reset()`` to keep graphs usable in the
+    next Taichi program (``repeat``)."""
     _REPEATS.clear()
-    _PROGRAM[0] = None
+    _RUNTIME[0] = None
 
 
 def launch(kernel, *args):
