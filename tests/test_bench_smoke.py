@@ -130,3 +130,14 @@ def test_launch_clocks_split_a_run_and_put_taichi_back():
     rows = launches.micro(arg_counts=(1, 3), launches=32)
     assert [row["ndarray_args"] for row in rows] == [1, 3]
     assert all(row[k] > 0 for row in rows for k in ("direct_us", "graph_1_us", "graph_16_us"))
+
+
+def test_multigrid_bench_variants_reach_the_solver():
+    """``bench multigrid --variant additive=1,first=5`` must run the additive cycle with 5^3
+    first aggregates, not the V-cycle: the variant's keywords reach the solver's Multigrid
+    (they were silently overridden for the cycle between 86fd75b and this test)."""
+    from tacrack.bench import multigrid as mgb
+    for kw, additive in (({}, 0), ({"additive": 1, "first": 5}, 1), ({"additive": 2}, 2)):
+        row = mgb.run_one(8, 0.5, "multigrid", **kw)
+        assert row["additive"] == additive
+        assert row["cg"] > 0

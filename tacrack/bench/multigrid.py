@@ -96,6 +96,7 @@ def run_one(n: int, hours: float, preconditioner: str, **mg) -> dict:
             "launches_per_cg": launches / max(1, cg),
             "cycle_launches_per_cg": mgo.launches / max(1, cg) if mgo else 0.0,
             "levels": len(mgo.levels) + 1 if mgo else 1,
+            "additive": mgo.additive if mgo else 0,
             "setups": mgo.setups if mgo else 0,
             "rebuilds_by_rule": mgo.rebuilds_stale if mgo else 0,
             "pcg_solves": mgo.solves if mgo else 0,

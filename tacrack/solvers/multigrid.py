@@ -229,7 +229,8 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
     def mg_cycle(p: nd, q: nd, u: nd, r: nd, z: nd, precond: nd, partial: nd, scal: nd,
                  x: nd, node_mass: nd, node_fixed: nd, anchor_k: nd, csr_offset: nd,
                  csr_neighbour: nd, csr_spring: nd, spring_dir: nd, spring_ha: nd,
-                 spring_hb: nd, fw: nd, prol0: nd, arm0: nd, parent0: nd, meta: nd,
+                 spring_hb: nd, fw: nd, prol0: nd, arm0: nd, pos0: nd, w0: nd, parent0: nd,
+                 meta: nd,
                  parent: nd, coff: nd, children: nd, ro: nd, col: nd, sym: nd, val: nd,
                  dinv: nd, prol: nd, ainv: nd, cw: nd, table_z: ti.f64, table_x_max: ti.f64,
                  contact_k: ti.f64, damp: ti.f64):
@@ -240,22 +241,27 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                                 csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
                                 partial, scal, table_z, table_x_max, contact_k, damp)
         if ti.static(additive):
-            # the CG update and the fine smoother z = c D^-1 r (a node pass), then the
-            # restriction P0^T F r over the aggregates' members (the rigid motions from the
-            # arms, F the current masks) and the first smoothing step of level 1
+            # the CG update and the fine smoother z = c D^-1 r (a node pass) with each node's
+            # share of the restriction P0^T F r (its masked residual and torque about its
+            # aggregate's centre, F the current masks), stored at the node's place among its
+            # aggregate's members (pos0); then per aggregate the sum of its members' shares,
+            # read contiguously, and the first smoothing step of level 1. (Gathered per member
+            # from r, the masks and the arms, this sum was the iteration's slowest pass once
+            # the tangent product had pushed them out of the cache.)
             for i in r:
                 if scal[_STATE] == 0.0:
                     if ti.static(iterate):
                         _cg_update(i, u, p, r, q, scal)
-                    z[i] = c0f * K._precond(precond, i, r[i])
+                    ri = r[i]
+                    z[i] = c0f * K._precond(precond, i, ri)
+                    rm = K._mask(ri, node_fixed[i])
+                    tq = arm0[i].cross(rm)
+                    w0[pos0[i]] = ti.Vector([rm[0], rm[1], rm[2], tq[0], tq[1], tq[2]])
             for a in range(meta[0], meta[1]):
                 if scal[_STATE] == 0.0:
                     y = ti.Vector.zero(ti.f64, 6)
                     for t in range(coff[a], coff[a + 1]):
-                        i = children[t]
-                        rm = K._mask(r[i], node_fixed[i])
-                        tq = arm0[i].cross(rm)
-                        y += ti.Vector([rm[0], rm[1], rm[2], tq[0], tq[1], tq[2]])
+                        y += w0[t]
                     _restricted(a, y, levels > 1, c0c, dinv, cw)
         if ti.static(not additive):
             # fine level, pre-smoothing: the first Chebyshev step (with the CG update)
@@ -618,6 +624,15 @@ class Multigrid:
         lvs = self.levels
         self.prol0 = ti.Matrix.ndarray(3, 6, ti.f64, shape=max(n, 1))
         self.arm0 = ti.Vector.ndarray(3, ti.f64, shape=max(n, 1))
+        # the additive cycle's restriction: each node's place among its aggregate's members
+        # and the members' shares there (the V-cycle gets one-element stand-ins)
+        many = n if (self.additive and lvs) else 1
+        self.pos0 = ti.ndarray(ti.i32, shape=max(many, 1))
+        self.w0 = ti.Vector.ndarray(6, ti.f64, shape=max(many, 1))
+        if self.additive and lvs:
+            place = np.empty(n, np.int32)
+            place[lvs[0].member] = np.arange(n, dtype=np.int32)
+            self.pos0.from_numpy(place)
         self.fw = ti.Vector.ndarray(3, ti.f64, shape=(3, max(n, 1)))
         if lvs:
             v = lvs[0].dev = {}
@@ -795,7 +810,8 @@ class Multigrid:
         return kern, (p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass,
                       mech.node_fixed, mech.anchor_k_eff, md.csr_offset, md.csr_neighbour,
                       md.csr_spring, mech.spring_dir, mech.spring_ha, mech.spring_hb, self.fw,
-                      self.prol0, self.arm0, dv["parent0"], dv["meta"], dv["parent"], dv["coff"],
+                      self.prol0, self.arm0, self.pos0, self.w0, dv["parent0"], dv["meta"],
+                      dv["parent"], dv["coff"],
                       dv["children"], dv["ro"], dv["col"], dv["sym"], dv["val"], dv["dinv"],
                       dv["prol"], dv["ainv"], dv["cw"], *mech.table_args(), damp)
 

@@ -122,7 +122,10 @@ class NewtonPCG:
             from tacrack.solvers.multigrid import Multigrid
             if settings.multigrid_cycle not in ("v", "additive"):
                 raise ValueError(f"unknown multigrid cycle {settings.multigrid_cycle!r}")
-            self.multigrid = Multigrid(mech, additive=int(settings.multigrid_cycle == "additive"))
+            # 'v' leaves Multigrid's own defaults (which tacrack.bench.multigrid's variants
+            # override), 'additive' asks for the finest level additive
+            extra = {"additive": 1} if settings.multigrid_cycle == "additive" else {}
+            self.multigrid = Multigrid(mech, **extra)
         elif settings.preconditioner != "jacobi":
             raise ValueError(f"unknown preconditioner {settings.preconditioner!r}")
         self.cg_scalars = (ti.ndarray(ti.f64, shape=8) if self.check_every or self.multigrid
