@@ -43,9 +43,10 @@ each a pass over every spring, are gone, so an iteration costs one tangent produ
 vector passes, about a block-Jacobi iteration, for about twice the V-cycle's iteration count
 (docs/benchmarks.md section 7). Its first aggregates are ``FIRST_ADDITIVE`` (5^3): level 1's
 block-CSR passes are then the cycle's largest cost after the tangent product, and larger
-aggregates make them smaller. The CG update and the fine smoother are one pass over the
-nodes; the restriction, and later the prolongation with r.z (summed per aggregate, in a fixed
-order), are passes over the aggregates' members.
+aggregates make them smaller. The CG update, the fine smoother and each node's share of the
+restriction are one pass over the nodes (the shares stored in the aggregates' member order,
+then summed per aggregate contiguously); the prolongation with r.z (summed per aggregate, in a
+fixed order) is a pass over the aggregates' members.
 
 One launch per PCG iteration (``cycle_kernel``): the tangent product, the CG update, the whole
 V-cycle and the direction update are top-level loops of one kernel, unrolled at compile time
