@@ -9,7 +9,7 @@ have ``--quick`` and ``--out``, default ``docs/bench/``):
   scaling    cost of cube runs against resolution n
   breaks     relaxation work per break round, global against local (solver.local_relax)
   memory     bytes per spring (device arrays, host peak) and the largest cube in 24 GiB / 80 GB
-  launches   kernel launches and the Python-side launch overhead of a cube run (cProfile)
+  launches   kernel launches and the Python-side launch overhead of a cube run (clocked)
   chart      speed against accuracy at the default resolution: crack statistics against a
              converged reference (tacrack.bench.chart)
   render     renderer frames/s (tacrack.bench.render)
