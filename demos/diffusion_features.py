@@ -1,0 +1,87 @@
+"""The paper's cube and plate features, measured by the scene tests' metrics
+(``analysis.cube_cracks``, ``analysis.plate_cracks``; tests/test_scenes.py), for a run with
+any scene changes: docs/fracture.md, "The paper's features with the diffusion model".
+
+    python demos/diffusion_features.py cube|plate [--preset P] [--hours H] [KEY=VALUE ...]
+
+e.g. the cube with the diffusion model and the diffusivity pinned by its onset:
+    python demos/diffusion_features.py cube --hours 60 drying.model=diffusion \\
+        drying.threshold_scaling=gauge moisture.diffusivity_wet=1.05e-5 \\
+        moisture.diffusivity_decay=0 moisture.evaporation_rate=3.8589e-6
+
+Prints, at 13 and 17 h and every 5 h: broken springs and, for the cube, the top face's
+breaks, the side faces' breaks above their bottom quarter, the highest rise of a crack
+from the foot (fraction of the height) and the cracks rising a quarter of it or more; for
+the plate, fragments, tip sag and the breaks within half a thickness of the table edge,
+elsewhere, and the fraction of the width they span.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def _value(text):
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("scene", choices=("cube", "plate"))
+    ap.add_argument("--preset", default="default", help="scene preset (default: default)")
+    ap.add_argument("--hours", type=float, default=None, help="drying hours (default: the scene's)")
+    ap.add_argument("changes", nargs="*", metavar="KEY=VALUE")
+    args = ap.parse_intermixed_args(argv)
+    if any("=" not in c for c in args.changes):
+        ap.error("changes are KEY=VALUE, e.g. drying.model=diffusion")
+    if args.hours is not None and args.hours <= 0:
+        ap.error("--hours must be positive")
+    extra = {k: _value(v) for k, v in (c.split("=", 1) for c in args.changes)}
+
+    import taichi as ti
+    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    from tacrack.analysis import cube_cracks, plate_cracks
+    from tacrack.config import ConfigError
+    from tacrack.scenes import get_scene, with_changes
+    from tacrack.simulation import Simulation
+    try:
+        base = get_scene(args.scene, args.preset)
+        cfg = with_changes(base, hours=args.hours or base.hours, frame_every_h=1.0, **extra)
+    except (ConfigError, ValueError, TypeError, KeyError) as exc:
+        print(f"diffusion_features: {exc}", file=sys.stderr)
+        return 2
+    sim = Simulation(cfg)
+    broken = {}
+    t0 = time.time()
+    sim.run(on_frame=lambda f: broken.__setitem__(f.time_h, sim.state.spring_broken.copy()))
+    lat, x = sim.lattice, sim.model.x_rest
+    print(f"{args.scene} {cfg.size} cm, h {cfg.cell_size:g} cm, {lat.spring_count} springs, "
+          f"{cfg.drying.model} model: first break {sim.result.first_break_h} h, "
+          f"{time.time() - t0:.0f} s")
+    for f in sim.result.frames:
+        t = f.time_h
+        if t not in broken or (t not in (13.0, 17.0) and abs(t / 5 - round(t / 5)) > 1e-9):
+            continue
+        b = broken[t]
+        if args.scene == "cube":
+            c = cube_cracks(x, lat.spring_nodes, b, lat.cell_size)
+            print(f"{t:6.1f} h  broken {int(b.sum()):6d}  top {c.top_face_breaks:4d}  sides above "
+                  f"foot {c.side_breaks_above_foot:4d}  rise {c.rise_fraction:.3f}  rising "
+                  f"{c.rising_cracks}")
+        else:
+            pc = plate_cracks(x, lat.spring_nodes, b, cfg.support.table_x_max,
+                              band=cfg.size[2] / 2)
+            print(f"{t:6.1f} h  broken {int(b.sum()):6d}  fragments {f.fragments}  sag "
+                  f"{f.tip_sag_cm:.3f} cm  near edge {pc.breaks_near_edge}  elsewhere "
+                  f"{pc.breaks_elsewhere}  across {pc.across_fraction:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
