@@ -136,3 +136,25 @@ def test_cohesive_at_the_reference_cell_is_the_papers_brittle_model_bit_for_bit(
             rows[scaling] = [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(fh)]
     assert rows["fixed"] == rows["cohesive"]
     assert int(rows["fixed"][-1]["broken_springs"]) > 0  # it did crack
+
+
+def test_clamping_the_tangent_in_place_keeps_the_teeth_stiffness():
+    """``clamp_tangent`` against ``geometry(clamp=True)`` (the reference) on a cohesive
+    cube whose springs sit on softened teeth: a compressed spring's hb is k times its
+    tooth's stiffness in both, bit for bit. Compressed springs come from pushing the top
+    face down to 0.8 of the height after softening the verticals by a pull to 2.3."""
+    sim = _pulled_cube("cohesive", 2.3)
+    sim.step(0.0)  # the verticals soften onto tooth 1 (the test above)
+    m, st = sim.mech, sim.state
+    assert (st.spring_tooth > 0).any()
+    x = m.x.to_numpy()
+    top = x[:, 2] > 0.3
+    x[top, 2] = 0.25 * 0.8
+    m.x.from_numpy(x)
+    m.geometry()
+    assert (m.spring_ha.to_numpy() < 0).any()
+    m.clamp_tangent()
+    ha, hb = m.spring_ha.to_numpy(), m.spring_hb.to_numpy()
+    m.geometry(clamp=True)
+    assert np.array_equal(ha, m.spring_ha.to_numpy())
+    assert np.array_equal(hb, m.spring_hb.to_numpy())

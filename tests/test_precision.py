@@ -95,3 +95,23 @@ def test_unknown_precision_is_refused():
     with pytest.raises(ValueError, match="tangent_precision"):
         SceneConfig(name="t", size=(1.0, 1.0, 1.0), cell_size=0.5,
                     solver=SolverConfig(tangent_precision="f16")).validate()
+
+
+@pytest.mark.parametrize("precision", ["f64", "f32"])
+def test_clamping_the_tangent_in_place_equals_the_clamped_geometry_bit_for_bit(precision):
+    """Reference: ``geometry(clamp=True)`` (the whole pass, ha = k max(0, 1 - L/l), hb = k -
+    ha). ``clamp_tangent`` after the exact ``geometry()`` at the same positions must store
+    the same ha and hb, bit for bit, in both storages; the strained box has compressed
+    springs (ha < 0), so the clamp has work to do."""
+    model, m32, m64, _ = _dried_glued_box()
+    relax(m64, tolerance=1e-6)
+    m = m32 if precision == "f32" else m64
+    m.geometry()
+    exact = m.spring_ha.to_numpy()
+    assert (exact < 0).sum() > 10 and (exact > 0).sum() > 10
+    m.clamp_tangent()
+    ha, hb = m.spring_ha.to_numpy(), m.spring_hb.to_numpy()
+    m.geometry(clamp=True)
+    assert np.array_equal(ha, m.spring_ha.to_numpy())
+    assert np.array_equal(hb, m.spring_hb.to_numpy())
+    assert np.all(ha >= 0) and not np.array_equal(ha, exact)

@@ -150,6 +150,23 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
             spring_ratio[s] = 0.0
 
 
+@ti.kernel
+def clamp_tangent(spring_alive: nd, spring_k: nd, spring_ha: nd, spring_hb: nd, tooth: nd,
+                  tooth_stiffness: nd, use_teeth: ti.i32):
+    """The PSD tangent from the exact one ``spring_geometry`` left (at the same positions):
+    every compressed spring's ha (< 0) set to 0 and its hb to k (times its tooth's stiffness
+    with ``use_teeth``), the values ``spring_geometry`` with ``clamp`` = 1 stores, bit for
+    bit; the other springs' coefficients are already those. Reads k and ha, writes only
+    the compressed springs' pair, instead of a whole geometry pass."""
+    for s in spring_alive:
+        if spring_alive[s] != 0 and spring_ha[s] < 0:
+            k = spring_k[s]
+            if use_teeth != 0:
+                k *= tooth_stiffness[tooth[s]]
+            spring_ha[s] = _stored(spring_ha, 0.0)
+            spring_hb[s] = _stored(spring_hb, k)
+
+
 @ti.func
 def _block_sum(partial: ti.template(), nb, col: ti.template()):
     """Serial sum of column ``col`` of the first ``nb`` block partials: with the blocks

@@ -154,7 +154,7 @@ class NewtonPCG:
             eta = max(min(st.cg_tolerance, rel), 0.5 * tol / rel)
             clamp = out.newton_iterations == 0
             if clamp:
-                mech.geometry(clamp=True)
+                mech.clamp_tangent()  # the geometry at x is current: clamp it in place
             while True:
                 mech.block_jacobi(self.precond, problem.shift + damp)
                 if self.multigrid is not None:  # rebuilt only when stale (its ``prepare``)
@@ -167,7 +167,7 @@ class NewtonPCG:
                 if not indefinite or clamp:
                     break
                 clamp = True
-                mech.geometry(clamp=True)
+                mech.clamp_tangent()
             if problem.converged_step(mech, u):
                 stalled_at_rounding = True
                 break

@@ -141,6 +141,15 @@ class Mechanics:
                       self.spring_energy, self.spring_ratio, int(clamp), *self._gauge_args(),
                       *self._teeth_args())
 
+    def clamp_tangent(self):
+        """The PSD tangent (``geometry(clamp=True)``) from the exact one the last ``geometry``
+        left at the same positions, bit for bit, in a pass over k and ha only
+        (``kernels.clamp_tangent``)."""
+        d = self.state.dev
+        tooth, _, tooth_stiffness, use = self._teeth_args()
+        graphs.launch(K.clamp_tangent, d["spring_alive"], d["spring_k"], self.spring_ha,
+                      self.spring_hb, tooth, tooth_stiffness, use)
+
     def _gauge_args(self):
         """(gauge_a, gauge_b, gauge_rest, use them) for the geometry kernel."""
         d = self.state.dev
