@@ -40,6 +40,7 @@ import math
 import os
 import re
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -152,17 +153,42 @@ numpy's ``savez_compressed`` (level 6; 0.11 against 0.29 s for a 32-cube frame),
 larger; ``np.load`` reads either"""
 
 
-def _write_npz(fh, arrays: dict):
-    """``np.savez_compressed(fh, **arrays)`` at zlib level ``NPZ_LEVEL``."""
+STORE_ABOVE = 0.85
+"""in a full frame (``_save_npz(..., store_noisy=True)``), a member whose first
+``STORE_SAMPLE`` bytes deflate to more than this share of their size is stored, not
+deflated: the noisy float arrays (the thresholds and positions, 0.90 and 0.91 at level 1)
+take half of a full frame's compression time for a tenth of its savings. Full frames are
+rewritten compact (deflated throughout) once ``FULL_FRAMES`` newer ones exist, so only the
+newest few are the larger for it"""
+STORE_SAMPLE = 1 << 16
+
+
+def _deflates(value: np.ndarray) -> bool:
+    """Whether deflating ``value``'s bytes is worth it (``STORE_ABOVE``), judged on a sample."""
+    raw = value.reshape(-1).view(np.uint8) if value.flags.c_contiguous else None
+    if raw is None or raw.size <= STORE_SAMPLE:
+        return True
+    sample = raw[:STORE_SAMPLE].tobytes()
+    return len(zlib.compress(sample, NPZ_LEVEL)) <= STORE_ABOVE * len(sample)
+
+
+def _write_npz(fh, arrays: dict, store_noisy: bool = False):
+    """``np.savez_compressed(fh, **arrays)`` at zlib level ``NPZ_LEVEL``; ``store_noisy``:
+    members that barely deflate stored (``STORE_ABOVE``). ``np.load`` reads both kinds."""
     with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED,
                          compresslevel=NPZ_LEVEL) as zf:
         for name, value in arrays.items():
-            with zf.open(name + ".npy", "w", force_zip64=True) as member:
-                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+            value = np.asanyarray(value)
+            member = name + ".npy"
+            if store_noisy and value.dtype != object and not _deflates(value):
+                member = zipfile.ZipInfo(member)
+                member.compress_type = zipfile.ZIP_STORED
+            with zf.open(member, "w", force_zip64=True) as out:
+                np.lib.format.write_array(out, value, allow_pickle=False)
 
 
-def _save_npz(path: Path, arrays: dict) -> Path:
-    return atomic_write(path, lambda fh: _write_npz(fh, arrays))
+def _save_npz(path: Path, arrays: dict, store_noisy: bool = False) -> Path:
+    return atomic_write(path, lambda fh: _write_npz(fh, arrays, store_noisy))
 
 
 # --- film frames and checkpoints ------------------------------------------------------------
@@ -443,7 +469,8 @@ class Recorder:
         folder); the first frame of a run that replaces a folder commits the replacement."""
         if self.out_dir is not None:
             name = f"frame_{self.frame_index:05d}.npz"
-            _save_npz(self._dir / "snapshots" / name, dict(burst=burst, **snapshot))
+            _save_npz(self._dir / "snapshots" / name, dict(burst=burst, **snapshot),
+                      store_noisy=True)
             frame.snapshot = name
             self._lines.append(_csv_line(frame.row()))
             try:

@@ -89,3 +89,25 @@ def test_snapshot_is_the_whole_state(tmp_path):
         s.step(t + cfg.solver.drying_step_h)
     assert np.array_equal(sim.mech.x.to_numpy(), other.mech.x.to_numpy())
     assert np.array_equal(sim.state.spring_alive, other.state.spring_alive)
+
+
+def test_full_frames_store_the_members_that_do_not_deflate(tmp_path):
+    """Reference: the bytes themselves. With ``store_noisy`` (full frames) a member whose
+    sample deflates to more than STORE_ABOVE of itself (uniform random doubles: about 0.9
+    at level 1) is stored, one that deflates well (zeros) is deflated; without it (compact
+    frames, the lattice) every member is deflated. Both read back equal, bit for bit."""
+    import zipfile
+
+    rng = np.random.default_rng(0)
+    arrays = {"noisy": rng.random(200_000), "zeros": np.zeros(200_000), "small": rng.random(10),
+              "name": np.asarray("cube")}
+    kinds = {}
+    for store in (True, False):
+        path = recorder._save_npz(tmp_path / f"f{int(store)}.npz", arrays, store_noisy=store)
+        with zipfile.ZipFile(path) as zf:
+            kinds[store] = {i.filename: i.compress_type for i in zf.infolist()}
+        with np.load(path) as z:
+            assert all(np.array_equal(z[k], v) for k, v in arrays.items())
+    assert kinds[True] == {"noisy.npy": zipfile.ZIP_STORED, "zeros.npy": zipfile.ZIP_DEFLATED,
+                           "small.npy": zipfile.ZIP_DEFLATED, "name.npy": zipfile.ZIP_DEFLATED}
+    assert set(kinds[False].values()) == {zipfile.ZIP_DEFLATED}
