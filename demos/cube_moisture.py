@@ -1,8 +1,8 @@
 """Why the diffusion model does not crack the cube's faces (docs/fracture.md, "The paper's
 features with the diffusion model"): the moisture of the drying 4 cm cube alone (no
 mechanics), every 5 h, at the top face's centre, a side face's centre, the foot of that side
-and the cube's centre, and the most a face spring could be stretched by the moisture's
-spread.
+and the cube's centre, and the most a spring at the top face's centre could be stretched by
+the moisture's spread.
 
     python demos/cube_moisture.py [--cells N] [--hours H] [KEY=VALUE ...]
 
@@ -17,8 +17,9 @@ face is no wetter than the cube's centre (w_c), so it holds the face at most at 
 of clay shrunk by A(w_c): the stretch the moisture's spread can put on a face spring is
 about A(w_c) / A(w_s) at most (an estimate, not a proof: the body's length lies between the
 skin's and the core's, so real face springs stay below it). ``best`` prints it over the
-threshold of a face spring at w_s, ``weakest`` over the weakest one's: below 1, the faces
-above the foot cannot crack.
+threshold of a spring at the top face's centre (w_s read there), ``weakest`` over the
+weakest one's: below 1, the face's middle cannot crack. Edges dry from two faces and corners
+from three, so they crack first: this estimate is not about them.
 """
 from __future__ import annotations
 
@@ -51,8 +52,8 @@ def main(argv=None) -> int:
     from tacrack.scenes import get_scene, with_changes
     from tacrack.simulation import Simulation
     try:
-        cfg = with_changes(get_scene("cube", "default"), cell_size=4.0 / args.cells,
-                           **{"drying.model": "diffusion", **extra})
+        cfg = with_changes(get_scene("cube", "default"), **{"drying.model": "diffusion", **extra})
+        cfg = with_changes(cfg, cell_size=cfg.size[0] / args.cells)
     except (ConfigError, ValueError, TypeError) as exc:
         print(f"cube_moisture: {exc}", file=sys.stderr)
         return 2
@@ -69,7 +70,7 @@ def main(argv=None) -> int:
     centre = int(np.argmin(((x - c) ** 2).sum(axis=1)))
     p = field.params
     spread = cfg.drying.threshold_spread
-    print(f"cube {4.0:g} cm, {args.cells}^3, D_wet {p.diffusivity_wet:g} cm^2/s, beta "
+    print(f"cube {cfg.size[0]:g} cm, {args.cells} cells a side, D_wet {p.diffusivity_wet:g} cm^2/s, beta "
           f"{p.diffusivity_decay:g}, E {p.evaporation_rate:g} cm/s; threshold spread {spread:g}")
     print("    t   w_top  w_side  w_foot  w_centre  centre-top  best  weakest")
     worst = 0.0
@@ -89,8 +90,10 @@ def main(argv=None) -> int:
         worst = max(worst, weakest)
         print(f"{t:5.1f} h  {ws['top']:6.3f}  {ws['side']:6.3f}  {ws['foot']:6.3f}  {wc:8.3f}  "
               f"{wc - ws['top']:10.3f}  {best:.3f}  {weakest:.3f}")
-    print(f"largest estimate over the weakest face spring's threshold: {worst:.3f} "
-          f"({'the weakest face springs can break' if worst > 1 else 'no face spring above the foot can break'})")
+    verdict = ("its weakest springs can break" if worst > 1 else
+               "no spring there can break (edges and corners dry faster: read them apart)")
+    print(f"largest estimate over the weakest threshold at the top face's centre: {worst:.3f} "
+          f"({verdict})")
     return 0
 
 
