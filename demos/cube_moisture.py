@@ -24,10 +24,10 @@ from three, so they crack first: this estimate is not about them.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 import numpy as np
+from crack_study import _value  # demos/: a KEY=VALUE argument's value, as crack_study reads it
 
 
 def main(argv=None) -> int:
@@ -38,10 +38,9 @@ def main(argv=None) -> int:
     ap.add_argument("--step", type=float, default=0.25, help="moisture step [h] (default 0.25)")
     ap.add_argument("changes", nargs="*", metavar="KEY=VALUE")
     args = ap.parse_intermixed_args(argv)
-    try:
-        extra = {k: json.loads(v) for k, v in (a.split("=", 1) for a in args.changes)}
-    except ValueError:
-        ap.error("changes are KEY=VALUE with a JSON value, e.g. moisture.diffusivity_decay=0")
+    if any("=" not in c for c in args.changes):
+        ap.error("changes are KEY=VALUE, e.g. moisture.diffusivity_decay=0")
+    extra = {k: _value(v) for k, v in (c.split("=", 1) for c in args.changes)}
     if args.cells < 2 or args.hours <= 0 or args.step <= 0:
         ap.error("--cells must be at least 2, --hours and --step positive")
 

@@ -18,16 +18,10 @@ elsewhere, and the fraction of the width they span.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
-
-def _value(text):
-    try:
-        return json.loads(text)
-    except ValueError:
-        return text
+from crack_study import _value  # demos/: a KEY=VALUE argument's value, as crack_study reads it
 
 
 def main(argv=None) -> int:

@@ -132,7 +132,9 @@ class Mechanics:
     # --- mechanics --------------------------------------------------------------------
     def geometry(self, x=None, *, clamp: bool = False):
         """Per-spring direction, tension, tangent, energy and ratio at x (default: the
-        state's positions); ``clamp``: PSD tangent (see ``kernels.spring_geometry``)."""
+        state's positions); ``clamp``: PSD tangent (see ``kernels.spring_geometry``). The
+        solver clamps in place instead (``clamp_tangent``, the same values bit for bit); the
+        flag stays as the whole-pass reference the tests hold it to."""
         m, d = self.model.dev, self.state.dev
         graphs.launch(K.spring_geometry, self.x if x is None else x, m.spring_nodes,
                       d["spring_alive"], m.spring_breakable, d["spring_k"], d["spring_rest"],
