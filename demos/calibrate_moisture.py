@@ -18,6 +18,7 @@ mid-length cross-section (no ends: an infinitely long plate) for comparison.
     python demos/calibrate_moisture.py --fit      # refit beta and E (D_wet fixed)
     python demos/calibrate_moisture.py --scan     # how well A(t) pins D: refit E per D law
     python demos/calibrate_moisture.py --cost     # seconds per moisture step, 24^3 cube
+    python demos/calibrate_moisture.py --scan --curve paper --law 3e-6,0   # the paper's curve
 
 RMS over 0-25 h samples every 0.1 h (251 values, t = 0 included), A_paper =
 PAPER_CLAY.shrink_ratio (the cubic clamped at 0.89 from 21.03 h).
@@ -99,7 +100,7 @@ def simulate(params, h, dt_h=SAMPLE_H, body="quarter"):
     from tacrack.physics.moisture import shrink_ratio
 
     def stiff_mean():
-        ratio = shrink_ratio(field.to_numpy())
+        ratio = shrink_ratio(field.to_numpy(), PAPER_CLAY, params.shrinkage_curve)
         k = field.node_volume * PAPER_CLAY.stiffness(ratio)
         return float(k @ ratio / k.sum())
     a = [field.mean_shrink_ratio()]
@@ -182,7 +183,7 @@ SCAN_LAWS = [(1e-4, 0.0), (1e-4, 1.3), (1e-4, 2.3), (1e-4, 3.0), (1e-4, 4.0),
 def scan(base, h=0.2, laws=SCAN_LAWS):
     """For several diffusivity laws, refit E alone (golden section) on the quarter plate
     at cell h and print the RMS: which D laws the plate's A(t) can tell apart."""
-    print(f"scan: E refitted per law, quarter plate h = {h}")
+    print(f"scan: E refitted per law, quarter plate h = {h}, shrinkage curve {base.shrinkage_curve}")
     print(f"{'D_wet':>8s} {'beta':>5s} {'D(0)':>8s} {'E':>9s} {'RMS':>8s}")
     for d_wet, beta in laws:
         law = dataclasses.replace(base, diffusivity_wet=d_wet, diffusivity_decay=beta)
@@ -277,6 +278,9 @@ def main(argv=None):
     ap.add_argument("--fit", action="store_true", help="refit beta and E on the h = 0.1 quarter plate first")
     ap.add_argument("--cost", action="store_true", help="only time moisture steps on a 24^3 cube")
     ap.add_argument("--scan", action="store_true", help="only refit E for several D laws (h = 0.2 quarter)")
+    ap.add_argument("--curve", choices=("linear", "paper"), default="linear",
+                    help="the shrinkage curve A(w) (moisture.shrinkage_curve): linear in the water "
+                         "lost (default) or the paper's A(t) read against the water lost")
     ap.add_argument("--law", action="append", default=[], metavar="D_WET,BETA",
                     help="with --scan: scan these laws instead (repeatable), e.g. --law 1.05e-5,0")
     args = ap.parse_args(argv)
@@ -291,7 +295,7 @@ def main(argv=None):
         laws.append((d_wet, beta))
     ti.init(arch=ti.cpu, default_fp=ti.f64, random_seed=0, offline_cache=True, log_level=ti.WARN)
     from tacrack.physics.moisture import MoistureParams
-    params = MoistureParams()
+    params = MoistureParams(shrinkage_curve=args.curve)
     if args.cost:
         cost(params)
         return

@@ -118,6 +118,12 @@ class MoistureConfig:
     """the surface evaporates at the full rate while w >= this"""
     residual_moisture: float = -0.75
     """air-dry moisture: evaporation stops here (below critical_moisture)"""
+    shrinkage_curve: str = "linear"
+    """A against the water lost: 'linear' (A = 0.89 + 0.11 clip(w, 0, 1)) or 'paper' (the
+    paper's A(t) read against the water lost at a constant drying rate: A(w) = A_paper((1 -
+    clip(w, 0, 1)) t_lim), t_lim = 21.03 h where the cubic reaches the shrink limit; slow at the
+    wet and at the dry end, as soil shrinkage curves are; docs/moisture.md, 'The shrinkage
+    curve')"""
     crack_boundary_layer: float = 0.0
     """l [cm], the still-air layer the surface's evaporation crosses: > 0 slows evaporation
     inside narrow cracks (a wall z below the mouth of a crack delta wide gets exp(-z /
@@ -338,6 +344,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "evaporation_rate": "float [0, 1]",
         "critical_moisture": "float [-10, 1]",
         "residual_moisture": "float [-10, 1)",
+        "shrinkage_curve": "linear | paper",
         "crack_boundary_layer": "float [0, 1e4]",
     },
     "solver": {

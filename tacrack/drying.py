@@ -25,7 +25,8 @@ class MoistureDrying(MoistureField):
                                 diffusivity_decay=m.diffusivity_decay,
                                 evaporation_rate=m.evaporation_rate,
                                 critical_moisture=m.critical_moisture,
-                                residual_moisture=m.residual_moisture)
+                                residual_moisture=m.residual_moisture,
+                                shrinkage_curve=m.shrinkage_curve)
         state.add_field("node_moisture", Field("node", "f8", "device", doc="moisture w"))
         super().__init__(model.lattice, params, w=state.dev["node_moisture"])
         self.model, self.state = model, state

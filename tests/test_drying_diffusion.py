@@ -45,6 +45,29 @@ def test_every_spring_follows_its_local_moisture():
     assert a[floor].max() < 1.0 and a[top].mean() < a[floor].mean()
 
 
+def test_springs_follow_the_papers_shrinkage_curve_of_their_moisture():
+    """moisture.shrinkage_curve = 'paper': a spring at mean moisture w takes the paper's A(t)
+    (the cubic 1 + a1 t + a2 t^2 + a3 t^3, MODEL.md section 3) at t = (1 - w) t_lim, t_lim the
+    hour the cubic reaches 0.89; evaluated here from the coefficients, to round-off (the
+    kernel's Horner form against the plain powers: a few ulp)."""
+    cfg = _layer(hours=8.0, **{"moisture.shrinkage_curve": "paper"})
+    sim = Simulation(cfg)
+    sim.run()
+    assert not sim.state.spring_broken.any()
+    w = sim.state.pull("node_moisture")
+    sn = sim.lattice.spring_nodes
+    clay = cfg.clay
+    a3, a2, a1, a0 = clay.shrink_coefficients
+    t = (1.0 - np.clip(0.5 * (w[sn[:, 0]] + w[sn[:, 1]]), 0, 1)) * clay.limit_time()
+    expected = np.maximum(a0 + a1 * t + a2 * t ** 2 + a3 * t ** 3, clay.shrink_limit)
+    a = sim.state.pull("spring_ratio_a")
+    assert np.allclose(a, expected, rtol=0, atol=1e-14)
+    assert a.min() < 0.999  # the curve was exercised, not only its wet end
+    # the same moisture under the linear law shrinks the springs differently
+    linear = clay.shrink_limit + (1 - clay.shrink_limit) * np.clip(0.5 * (w[sn[:, 0]] + w[sn[:, 1]]), 0, 1)
+    assert np.abs(a - linear).max() > 1e-3
+
+
 def test_sealed_faces_do_not_evaporate():
     sim = Simulation(_layer(hours=0.0))
     # only the top face (4 x 4 cm) evaporates: the floor lies on the dish, the sides are cuts

@@ -259,6 +259,58 @@ def test_plate_follows_the_paper_shrinkage_with_the_defaults():
     assert rms <= 0.003, rms
 
 
+def test_the_papers_shrinkage_curve_ends_and_shape():
+    """Reference: the paper's cubic A(t) (MODEL.md section 3) read against the water lost,
+    w = 1 - t / t_lim: A(1) = 1 and A(0) = A(t_lim) = 0.89 (t_lim = 21.03 h, where the cubic
+    meets the shrink limit), clipped outside [0, 1] like the linear law; it is monotone in w
+    and shrinks more slowly per water lost than the linear law (slope 0.11) at both ends,
+    faster in the middle: the paper's initial rate is its slowest and its curve flattens at
+    the limit."""
+    clay = PAPER_CLAY
+    assert clay.limit_time() == pytest.approx(21.03, abs=0.01)
+    ends = shrink_ratio([1.0, 1.3, 0.0, -0.5], clay, "paper")
+    assert ends == pytest.approx([1.0, 1.0, 0.89, 0.89], abs=1e-12)
+    w = np.linspace(0.0, 1.0, 2001)
+    a = shrink_ratio(w, clay, "paper")
+    assert np.all(np.diff(a) >= -1e-15)
+    a3, a2, a1, a0 = clay.shrink_coefficients
+    t = (1.0 - w[1:-1]) * clay.limit_time()
+    assert a[1:-1] == pytest.approx(a0 + a1 * t + a2 * t ** 2 + a3 * t ** 3, abs=1e-14)
+    lin = shrink_ratio(w, clay)
+    slope = np.diff(a) / np.diff(w)  # dA/dw on each interval, at its midpoint wm
+    wm = 0.5 * (w[1:] + w[:-1])
+    assert np.all(slope[wm > 0.9] < 0.11) and np.all(slope[wm < 0.1] < 0.11)
+    assert slope.max() > 0.11 and np.all(np.diff(lin) / np.diff(w) == pytest.approx(0.11))
+    with pytest.raises(ValueError, match="shrinkage curve"):
+        shrink_ratio(0.5, clay, "cubic")
+
+
+def test_plate_follows_the_paper_shrinkage_with_the_papers_curve():
+    """Reference: the paper's A(t). With the shrinkage curve read from A(t) itself
+    (``curve = 'paper'``) the plate's fit no longer needs uniform drying: at the low
+    diffusivity D = 3e-6 cm^2/s (constant, E = 3.7701e-6 cm/s refitted on this quarter
+    plate at h = 0.2, docs/moisture.md 'The shrinkage curve'), a third of the lowest D the
+    linear curve allows, the RMS over 0-25 h is 0.0027; the issue's bound is 0.003. With the
+    linear curve the same law misses it (negative control: 0.0045)."""
+    h = 0.2
+    lat = build_box((5.0, 1.0, 0.4), h, density=PAPER_CLAY.density)
+    sealed = plane_face_mask(lat, 2, 0.0) | plane_face_mask(lat, 1, 0.0) | plane_face_mask(lat, 0, 0.0)
+    rms = {}
+    for curve in ("paper", "linear"):
+        p = MoistureParams(diffusivity_wet=3e-6, diffusivity_decay=0.0, evaporation_rate=3.7701e-6,
+                           shrinkage_curve=curve)
+        field = MoistureField(lat, p)
+        field.set_evaporating_faces(exposed_face_mask(lat, sealed=sealed))
+        a = [field.mean_shrink_ratio()]
+        for _ in range(250):
+            field.step(0.1 * HOUR)
+            a.append(field.mean_shrink_ratio())
+        t = np.arange(251) * 0.1
+        rms[curve] = np.sqrt(np.mean((np.array(a) - PAPER_CLAY.shrink_ratio(t)) ** 2))
+    assert rms["paper"] <= 0.003, rms
+    assert rms["linear"] > 0.004, rms
+
+
 def test_spring_moisture_and_shrink_ratio():
     """Reference: MODEL.md section 10 (shrinkage linear in the water lost down to the
     shrink limit, none below): A(1) = 1, A(0.5) = 0.945, A(w <= 0) = 0.89; a spring's
@@ -277,6 +329,10 @@ def test_spring_moisture_and_shrink_ratio():
     assert np.array_equal(out.to_numpy(), mean)
     field.spring_shrink_ratio(sn, out)
     assert out.to_numpy() == pytest.approx(shrink_ratio(mean, PAPER_CLAY), abs=1e-15)
+    paper = MoistureField(lat, MoistureParams(shrinkage_curve="paper"))
+    paper.set_moisture(w)
+    paper.spring_shrink_ratio(sn, out)
+    assert out.to_numpy() == pytest.approx(shrink_ratio(mean, PAPER_CLAY, "paper"), abs=1e-14)
 
 
 def test_steps_are_bit_reproducible():

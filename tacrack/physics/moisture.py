@@ -101,6 +101,8 @@ class MoistureParams:
     """w_res < w_crit: air-dry moisture, where evaporation stops and the floor of D(w)
     (unmeasured for the paper's clay; the plate's fit does not depend on it)"""
     initial_moisture: float = 1.0
+    shrinkage_curve: str = "linear"
+    """A against w (``shrink_ratio``): 'linear' or 'paper'"""
     picard_tol: float = 1e-6
     """Picard iterations stop when max |w_{k+1} - w_k| <= picard_tol"""
     max_picard: int = 30
@@ -117,6 +119,8 @@ class MoistureParams:
             (self.residual_moisture <= self.initial_moisture, "initial_moisture must not be below residual_moisture"),
             (self.picard_tol > 0 and self.cg_rtol > 0, "tolerances must be > 0"),
             (self.max_picard >= 1 and self.max_cg >= 1, "iteration limits must be >= 1"),
+            (self.shrinkage_curve in SHRINKAGE_CURVES,
+             f"shrinkage_curve must be one of {', '.join(SHRINKAGE_CURVES)}"),
         ]
         for ok, msg in checks:
             if not ok:
@@ -134,18 +138,29 @@ class MoistureParams:
         return np.clip(x, 0.0, 1.0)
 
 
-def shrink_ratio(w, clay: Clay = PAPER_CLAY):
-    """A(w) = A_lim + (A_0 - A_lim) clip(w, 0, 1): shrinkage linear in the water lost down
-    to the shrink limit (A_lim = clay.shrink_limit, 0.89), none below it; A_0 is the
-    as-made ratio (the cubic's constant, 1.0). MODEL.md section 10."""
+SHRINKAGE_CURVES = ("linear", "paper")
+
+
+def shrink_ratio(w, clay: Clay = PAPER_CLAY, curve: str = "linear"):
+    """A(w), the free shrink ratio of clay at moisture w (MODEL.md section 10), none below
+    the shrink limit (A_lim = clay.shrink_limit, 0.89) nor above the as-made A_0 (the
+    cubic's constant, 1.0):
+    - 'linear': A = A_lim + (A_0 - A_lim) clip(w, 0, 1), shrinkage linear in the water lost;
+    - 'paper': the paper's A(t) at t = (1 - clip(w, 0, 1)) t_lim, t_lim the hour its cubic
+      reaches the shrink limit (21.03 h): the plate's measured curve read against the water
+      lost, the plate having dried at a constant rate (docs/moisture.md, 'The shrinkage
+      curve')."""
+    wc = np.clip(np.asarray(w, dtype=np.float64), 0.0, 1.0)
+    if curve == "paper":
+        return clay.shrink_ratio((1.0 - wc) * clay.limit_time())
+    if curve != "linear":
+        raise ValueError(f"unknown shrinkage curve {curve!r}; choose one of {', '.join(SHRINKAGE_CURVES)}")
     a0 = clay.shrink_coefficients[3]
-    return clay.shrink_limit + (a0 - clay.shrink_limit) * np.clip(np.asarray(w, dtype=np.float64), 0.0, 1.0)
+    return clay.shrink_limit + (a0 - clay.shrink_limit) * wc
 
 
-@ti.func
-def shrink_ratio_func(w, a0, limit):
-    """A(w) of ``shrink_ratio`` for use inside kernels."""
-    return limit + (a0 - limit) * ti.min(ti.max(w, 0.0), 1.0)
+shrink_ratio_func = K._moisture_shrink_ratio
+"""A(w) of ``shrink_ratio`` inside kernels: (w, a_wet, limit, curve 0/1, a3, a2, a1, t_lim)"""
 
 
 def exposed_face_mask(lattice: Lattice, tet_intact: np.ndarray | None = None,
@@ -393,10 +408,12 @@ def spring_moisture_kernel(w: nd, spring_nodes: nd, out: nd):
 
 
 @ti.kernel
-def spring_shrink_ratio_kernel(w: nd, spring_nodes: nd, out: nd, a0: ti.f64, limit: ti.f64):
+def spring_shrink_ratio_kernel(w: nd, spring_nodes: nd, out: nd, a0: ti.f64, limit: ti.f64,
+                               curve: ti.i32, a3: ti.f64, a2: ti.f64, a1: ti.f64, t_lim: ti.f64):
     """out[s] = A(mean moisture of spring s's two nodes)."""
     for s in out:
-        out[s] = shrink_ratio_func(0.5 * (w[spring_nodes[s, 0]] + w[spring_nodes[s, 1]]), a0, limit)
+        out[s] = shrink_ratio_func(0.5 * (w[spring_nodes[s, 0]] + w[spring_nodes[s, 1]]), a0, limit,
+                                   curve, a3, a2, a1, t_lim)
 
 
 # --------------------------------------------------------------------------------------
@@ -589,7 +606,8 @@ class MoistureField:
 
     def mean_shrink_ratio(self, clay: Clay = PAPER_CLAY) -> float:
         """Volume-weighted (lumped) mean of A(w) over the nodes."""
-        return float(np.dot(self.node_volume, shrink_ratio(self.to_numpy(), clay)) / self.node_volume.sum())
+        a = shrink_ratio(self.to_numpy(), clay, self.params.shrinkage_curve)
+        return float(np.dot(self.node_volume, a) / self.node_volume.sum())
 
     def spring_moisture(self, spring_nodes, out) -> None:
         """out[s] = mean w of spring s's two nodes (ti.ndarray int32 (S, 2), f64 (S,))."""
@@ -597,8 +615,10 @@ class MoistureField:
 
     def spring_shrink_ratio(self, spring_nodes, out, clay: Clay = PAPER_CLAY) -> None:
         """out[s] = A(mean w of spring s's two nodes)."""
-        spring_shrink_ratio_kernel(self.w, spring_nodes, out, float(clay.shrink_coefficients[3]),
-                                   float(clay.shrink_limit))
+        a3, a2, a1, a0 = (float(c) for c in clay.shrink_coefficients)
+        spring_shrink_ratio_kernel(self.w, spring_nodes, out, a0, float(clay.shrink_limit),
+                                   int(self.params.shrinkage_curve == "paper"), a3, a2, a1,
+                                   float(clay.limit_time()))
 
     # --- stepping ---------------------------------------------------------------------
     def step(self, dt: float) -> dict:

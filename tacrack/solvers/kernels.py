@@ -50,6 +50,18 @@ def _shrink_ratio(age, a3, a2, a1, limit, t_limit):
     return a
 
 
+@ti.func
+def _moisture_shrink_ratio(w, a_wet, limit, curve, a3, a2, a1, t_limit):
+    """A(w) of the diffusion model (tacrack.physics.moisture.shrink_ratio): ``curve`` 0 the
+    linear law limit + (a_wet - limit) clip(w, 0, 1), 1 the paper's A(t) at the time
+    (1 - clip(w, 0, 1)) t_limit of drying at a constant rate."""
+    wc = ti.min(ti.max(w, 0.0), 1.0)
+    a = limit + (a_wet - limit) * wc
+    if curve != 0:
+        a = _shrink_ratio((1.0 - wc) * t_limit, a3, a2, a1, limit, t_limit)
+    return a
+
+
 @ti.kernel
 def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
                 spring_exposed_time: nd, spring_rest0: nd, spring_spread: nd,
@@ -58,14 +70,15 @@ def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
                 t_limit: ti.f64, k_base: ti.f64, k_slope: ti.f64, k_offset: ti.f64,
                 c_scale: ti.f64, c_width: ti.f64, c_offset: ti.f64, c_gain: ti.f64,
                 h_scale: ti.f64, incremental: ti.i32, moisture: nd, use_moisture: ti.i32,
-                a_wet: ti.f64):
+                a_wet: ti.f64, curve: ti.i32):
     """Drying update of every spring at drying hour ``t_now`` (MODEL.md section 4).
 
     The surface model (``use_moisture`` = 0): surface springs take A from their own
     clock (t_now - exposed time), interior springs keep A = 1. The diffusion model
     (``use_moisture`` = 1): every spring takes A from the mean moisture w of its two
-    nodes, A = limit + (a_wet - limit) clip(w, 0, 1) (shrinkage linear in the water
-    lost, none below the shrink limit; tacrack.physics.moisture). ``incremental`` = 1 keeps each spring's force continuous
+    nodes, A = limit + (a_wet - limit) clip(w, 0, 1) (``curve`` = 0: shrinkage linear in the
+    water lost, none below the shrink limit) or the paper's A(t) at t = (1 - clip(w, 0, 1))
+    t_limit (``curve`` = 1; tacrack.physics.moisture.shrink_ratio). ``incremental`` = 1 keeps each spring's force continuous
     when its stiffness changes before applying the new shrinkage (MODEL.md
     section 9); 0 sets L = L0 A and k = K(A) (the paper read literally). ``c_gain``
     scales the critical strain C - 1 (the threshold regularisation; 1 = the paper's)."""
@@ -75,7 +88,7 @@ def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
             a_new = 1.0
             if use_moisture != 0:
                 w = 0.5 * (moisture[spring_nodes[s, 0]] + moisture[spring_nodes[s, 1]])
-                a_new = limit + (a_wet - limit) * ti.min(ti.max(w, 0.0), 1.0)
+                a_new = _moisture_shrink_ratio(w, a_wet, limit, curve, a3, a2, a1, t_limit)
             elif spring_surface[s] != 0:
                 a_new = _shrink_ratio(t_now - spring_exposed_time[s], a3, a2, a1, limit, t_limit)
             a_new = ti.min(a_new, a_old)  # A never rises again

@@ -121,13 +121,15 @@ class Mechanics:
                       self.model.h_scale, int(incremental), *self._moisture_args())
 
     def _moisture_args(self):
-        """(node moisture, use it, A of wet clay) for the drying kernel."""
+        """(node moisture, use it, A of wet clay, the shrinkage curve: 0 linear, 1 the
+        paper's) for the drying kernel."""
         clay = self.model.config.clay
         if "node_moisture" in self.state.dev:
-            return self.state.dev["node_moisture"], 1, float(clay.shrink_coefficients[3])
+            curve = int(self.model.config.moisture.shrinkage_curve == "paper")
+            return self.state.dev["node_moisture"], 1, float(clay.shrink_coefficients[3]), curve
         if self._no_moisture is None:
             self._no_moisture = ti.ndarray(ti.f64, shape=1)
-        return self._no_moisture, 0, 1.0
+        return self._no_moisture, 0, 1.0, 0
 
     # --- mechanics --------------------------------------------------------------------
     def geometry(self, x=None, *, clamp: bool = False):
