@@ -46,6 +46,28 @@ def test_default_cube_cracks_free_faces_and_rises_from_the_bottom():
 
 
 @pytest.mark.slow
+def test_diffusion_cube_with_the_papers_curve_cracks_free_faces_and_rises():
+    # demos/cube_diffusion.json: the moisture model with the paper's shrinkage curve and a
+    # diffusivity the plate's A(t) admits (D = 4e-6 cm^2/s, plate RMS 0.0020 <= 0.003;
+    # docs/fracture.md, "The paper's shrinkage curve"). The same criteria as the surface
+    # model's default cube above; with the linear curve no admissible D met them (its
+    # lowest, 1.05e-5: 4 top-face breaks by 60 h)
+    from pathlib import Path
+    from tacrack import api
+    cfg = api.change(api.load_scene(Path(__file__).parent.parent / "demos" / "cube_diffusion.json"),
+                     hours=25.0)
+    assert cfg.drying.model == "diffusion" and cfg.moisture.shrinkage_curve == "paper"
+    sim, broken = _run_keeping_alive(cfg)
+    lat = sim.lattice
+    counts = {t: int(broken[t].sum()) for t in (13.0, 17.0, 25.0)}
+    assert 0 < counts[13.0] < counts[17.0] < counts[25.0]
+    c = cube_cracks(sim.model.x_rest, lat.spring_nodes, broken[25.0], lat.cell_size)
+    assert c.top_face_breaks >= 20
+    assert c.side_breaks_above_foot >= 20
+    assert c.rising_cracks >= 2 and c.rise_fraction >= 0.5
+
+
+@pytest.mark.slow
 def test_default_plate_sags_cracks_at_the_table_edge_and_breaks():
     cfg = get_scene("plate", "default")
     sim = Simulation(cfg)
