@@ -70,7 +70,8 @@ def main(argv=None) -> int:
     p = field.params
     spread = cfg.drying.threshold_spread
     print(f"cube {cfg.size[0]:g} cm, {args.cells} cells a side, D_wet {p.diffusivity_wet:g} cm^2/s, beta "
-          f"{p.diffusivity_decay:g}, E {p.evaporation_rate:g} cm/s; threshold spread {spread:g}")
+          f"{p.diffusivity_decay:g}, E {p.evaporation_rate:g} cm/s, {cfg.moisture.shrinkage_curve} "
+          f"shrinkage curve; threshold spread {spread:g}")
     print("    t   w_top  w_side  w_foot  w_centre  centre-top  best  weakest")
     worst = 0.0
     steps = int(round(args.hours / args.step))
@@ -82,7 +83,8 @@ def main(argv=None) -> int:
         w = field.to_numpy()
         ws = {name: float(w[m].mean()) for name, m in points.items()}
         wc = float(w[centre])
-        a_s, a_c = float(shrink_ratio(ws["top"], clay)), float(shrink_ratio(wc, clay))
+        curve = cfg.moisture.shrinkage_curve
+        a_s, a_c = (float(shrink_ratio(v, clay, curve)) for v in (ws["top"], wc))
         cap = float(clay.critical_elongation(a_s))
         best = (a_c / a_s) / cap
         weakest = (a_c / a_s) / (1.0 + (cap - 1.0) * (1.0 - spread))
