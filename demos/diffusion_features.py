@@ -11,7 +11,8 @@ e.g. the cube with the diffusion model and the diffusivity pinned by its onset:
 
 Prints, at 13 and 17 h and every 5 h: broken springs and, for the cube, the top face's
 breaks, the side faces' breaks above their bottom quarter, the highest rise of a crack
-from the foot (fraction of the height) and the cracks rising a quarter of it or more; for
+from the foot (fraction of the height), the cracks rising a quarter of it or more and the
+top face's breaks in its middle (farther than a quarter of its side from every edge); for
 the plate, fragments, tip sag and the breaks within half a thickness of the table edge,
 elsewhere, and the fraction of the width they span.
 """
@@ -67,7 +68,7 @@ def main(argv=None) -> int:
             c = cube_cracks(x, lat.spring_nodes, b, lat.cell_size)
             print(f"{t:6.1f} h  broken {int(b.sum()):6d}  top {c.top_face_breaks:4d}  sides above "
                   f"foot {c.side_breaks_above_foot:4d}  rise {c.rise_fraction:.3f}  rising "
-                  f"{c.rising_cracks}")
+                  f"{c.rising_cracks}  top middle {c.top_middle_breaks}")
         else:
             pc = plate_cracks(x, lat.spring_nodes, b, cfg.support.table_x_max,
                               band=cfg.size[2] / 2)

@@ -21,6 +21,10 @@ class CubeCracks:
     """height reached by the tallest side crack that starts at the bottom row of cells, over the height"""
     rising_cracks: int
     """side cracks that start at the bottom row and reach a quarter of the height"""
+    top_middle_breaks: int = 0
+    """top-face breaks in the face's middle: farther than a quarter of its side from every
+    edge (the central square, a quarter of its area). Cracks that run across the face pass
+    through it; cracks that only cut in from the edges do not reach it"""
 
 
 def _on_plane(x, axis, value, tol):
@@ -89,7 +93,11 @@ def cube_cracks(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray
     height = hi[2] - lo[2]
     a, b = spring_nodes[broken, 0], spring_nodes[broken, 1]
     top = _on_plane(x_rest, 2, hi[2], tol)
-    n_top = int((top[a] & top[b]).sum())
+    on_top = top[a] & top[b]
+    n_top = int(on_top.sum())
+    mid = 0.5 * (x_rest[a[on_top], :2] + x_rest[b[on_top], :2])
+    quarter = 0.25 * (hi[:2] - lo[:2])
+    n_middle = int(np.all((mid > lo[:2] + quarter) & (mid < hi[:2] - quarter), axis=1).sum())
     side_total = 0
     above = 0
     best_rise = 0.0
@@ -108,7 +116,7 @@ def cube_cracks(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray
                     best_rise = max(best_rise, rise)
                     if rise >= 0.25:
                         rising += 1
-    return CubeCracks(n_top, side_total, above, float(best_rise), rising)
+    return CubeCracks(n_top, side_total, above, float(best_rise), rising, n_middle)
 
 
 @dataclass(frozen=True)

@@ -77,3 +77,26 @@ def test_cracked_area_fraction_weights_a_short_last_pixel_by_its_area():
     broken = top[sn[:, 0]] & top[sn[:, 1]] & (side[sn[:, 0]] != side[sn[:, 1]])
     frac = cracked_area_fraction(x, sn, broken, h, 2, size[2])
     assert frac == pytest.approx(0.1 / 1.1, rel=1e-9)
+
+
+def test_top_middle_breaks_tell_cracks_across_the_face_from_cracks_along_its_edges():
+    """Reference: the definition (top-face breaks farther than a quarter of the side from
+    every edge), by construction. A crack across the 4 cm face along x = 1.3 cm crosses the
+    central square [1, 3]^2 over its 2 cm height: 2 / h = 16 cells at h = 0.125, each cut by
+    at least one top-face spring; the same crack cut to its parts within 0.5 cm of an edge
+    has none there."""
+    from tacrack.analysis import cube_cracks
+    h = 0.125
+    lat = build_box(SIZE, h, density=1.0)
+    x, sn = lat.node_position, lat.spring_nodes
+    across = _cut_by_lines(lat, [(0, 1.3)])
+    c = cube_cracks(x, sn, across, h)
+    assert c.top_face_breaks == int(across.sum()) > 0
+    mid = 0.5 * (x[sn[:, 0]] + x[sn[:, 1]])
+    central = across & np.all((mid[:, :2] > 1.0) & (mid[:, :2] < 3.0), axis=1)
+    assert c.top_middle_breaks == int(central.sum()) >= 16
+    inset = np.minimum(np.minimum(mid[:, 0], 4.0 - mid[:, 0]), np.minimum(mid[:, 1], 4.0 - mid[:, 1]))
+    edge_only = across & (inset <= 0.5)
+    c = cube_cracks(x, sn, edge_only, h)
+    assert 0 < c.top_face_breaks < int(across.sum()) and c.top_middle_breaks == 0
+    assert cube_cracks(x, sn, np.zeros(len(sn), dtype=bool), h).top_middle_breaks == 0

@@ -41,17 +41,24 @@ def test_default_cube_cracks_free_faces_and_rises_from_the_bottom():
     # cracks across the free faces: on the top face and on the sides above the foot
     assert c.top_face_breaks >= 20
     assert c.side_breaks_above_foot >= 20
+    # ... that run across the top face, not only cut in from its edges: breaks in its middle,
+    # a quarter of the side or more from every edge (measured 89; the diffusion cube below,
+    # whose face cracks start at the edges and come in with the drying front, 2:
+    # docs/fracture.md)
+    assert c.top_middle_breaks >= 20
     # side cracks that start at the foot and rise at least a quarter of the height
     assert c.rising_cracks >= 2 and c.rise_fraction >= 0.5
 
 
 @pytest.mark.slow
-def test_diffusion_cube_with_the_papers_curve_cracks_free_faces_and_rises():
+def test_diffusion_cube_with_the_papers_curve_meets_the_cube_criteria():
     # demos/cube_diffusion.json: the moisture model with the paper's shrinkage curve and a
     # diffusivity the plate's A(t) admits (D = 4e-6 cm^2/s, plate RMS 0.0020 <= 0.003;
-    # docs/fracture.md, "The paper's shrinkage curve"). The same criteria as the surface
-    # model's default cube above; with the linear curve no admissible D met them (its
-    # lowest, 1.05e-5: 4 top-face breaks by 60 h)
+    # docs/fracture.md, "The paper's shrinkage curve"). The surface cube's count criteria
+    # above; with the linear curve no admissible D met them (its lowest, 1.05e-5: 4 top-face
+    # breaks by 60 h). Not its breaks in the top face's middle: these face cracks start at
+    # the edges and have not crossed the face by 25 h (2 breaks there, against the surface
+    # cube's 89)
     from pathlib import Path
     from tacrack import api
     cfg = api.change(api.load_scene(Path(__file__).parent.parent / "demos" / "cube_diffusion.json"),
