@@ -26,16 +26,21 @@ def test_water_balance_holds_while_cracks_open():
     assert res.frames[-1].mean_moisture == pytest.approx(sim.moisture.water() / sim.moisture.node_volume.sum())
 
 
-def test_every_spring_follows_its_local_moisture():
-    cfg = _layer(hours=8.0)  # before the first break (19 h here)
-    sim = Simulation(cfg)
+def _dried_before_breaking(**changes):
+    """The tiny layer after 8 h (before its first break, 19 h): the run, each spring's mean
+    nodal moisture and its A."""
+    sim = Simulation(_layer(hours=8.0, **changes))
     sim.run()
     assert not sim.state.spring_broken.any()
     w = sim.state.pull("node_moisture")
     sn = sim.lattice.spring_nodes
-    clay = cfg.clay
-    expected = clay.shrink_limit + (1 - clay.shrink_limit) * np.clip(0.5 * (w[sn[:, 0]] + w[sn[:, 1]]), 0, 1)
-    a = sim.state.pull("spring_ratio_a")
+    return sim, 0.5 * (w[sn[:, 0]] + w[sn[:, 1]]), sim.state.pull("spring_ratio_a")
+
+
+def test_every_spring_follows_its_local_moisture():
+    sim, w_spring, a = _dried_before_breaking()
+    clay, sn = sim.config.clay, sim.lattice.spring_nodes
+    expected = clay.shrink_limit + (1 - clay.shrink_limit) * np.clip(w_spring, 0, 1)
     # moisture only falls here, so A(w) is also the running minimum the kernel keeps
     assert np.allclose(a, expected, rtol=0, atol=1e-15)
     # the drying front has moved in: the floor's springs have dried too, less than the top
@@ -50,21 +55,15 @@ def test_springs_follow_the_papers_shrinkage_curve_of_their_moisture():
     (the cubic 1 + a1 t + a2 t^2 + a3 t^3, MODEL.md section 3) at t = (1 - w) t_lim, t_lim the
     hour the cubic reaches 0.89; evaluated here from the coefficients, to round-off (the
     kernel's Horner form against the plain powers: a few ulp)."""
-    cfg = _layer(hours=8.0, **{"moisture.shrinkage_curve": "paper"})
-    sim = Simulation(cfg)
-    sim.run()
-    assert not sim.state.spring_broken.any()
-    w = sim.state.pull("node_moisture")
-    sn = sim.lattice.spring_nodes
-    clay = cfg.clay
+    sim, w_spring, a = _dried_before_breaking(**{"moisture.shrinkage_curve": "paper"})
+    clay = sim.config.clay
     a3, a2, a1, a0 = clay.shrink_coefficients
-    t = (1.0 - np.clip(0.5 * (w[sn[:, 0]] + w[sn[:, 1]]), 0, 1)) * clay.limit_time()
+    t = (1.0 - np.clip(w_spring, 0, 1)) * clay.limit_time()
     expected = np.maximum(a0 + a1 * t + a2 * t ** 2 + a3 * t ** 3, clay.shrink_limit)
-    a = sim.state.pull("spring_ratio_a")
     assert np.allclose(a, expected, rtol=0, atol=1e-14)
     assert a.min() < 0.999  # the curve was exercised, not only its wet end
     # the same moisture under the linear law shrinks the springs differently
-    linear = clay.shrink_limit + (1 - clay.shrink_limit) * np.clip(0.5 * (w[sn[:, 0]] + w[sn[:, 1]]), 0, 1)
+    linear = clay.shrink_limit + (1 - clay.shrink_limit) * np.clip(w_spring, 0, 1)
     assert np.abs(a - linear).max() > 1e-3
 
 

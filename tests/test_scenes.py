@@ -29,25 +29,33 @@ def test_tiny_cube_cracks_only_at_the_foot_of_its_sides():
     assert c.top_face_breaks == 0
 
 
-@pytest.mark.slow
-def test_default_cube_cracks_free_faces_and_rises_from_the_bottom():
-    cfg = get_scene("cube", "default")
+def _cube_at_25h(cfg):
+    """Broken springs at 13 / 17 / 25 h and the 25 h frame's ``cube_cracks``."""
     sim, broken = _run_keeping_alive(cfg)
     lat = sim.lattice
     counts = {t: int(broken[t].sum()) for t in (13.0, 17.0, 25.0)}
+    return counts, cube_cracks(sim.model.x_rest, lat.spring_nodes, broken[25.0], lat.cell_size)
+
+
+def _assert_the_papers_cube_counts(counts, c):
     # cracks grow with time (the paper's photos at 13, 17, 25 h)
     assert 0 < counts[13.0] < counts[17.0] < counts[25.0]
-    c = cube_cracks(sim.model.x_rest, lat.spring_nodes, broken[25.0], lat.cell_size)
-    # cracks across the free faces: on the top face and on the sides above the foot
+    # cracks on the free faces: on the top face and on the sides above the foot
     assert c.top_face_breaks >= 20
     assert c.side_breaks_above_foot >= 20
-    # ... that run across the top face, not only cut in from its edges: breaks in its middle,
-    # a quarter of the side or more from every edge (measured 89; the diffusion cube below,
-    # whose face cracks start at the edges and come in with the drying front, 2:
-    # docs/fracture.md)
-    assert c.top_middle_breaks >= 20
     # side cracks that start at the foot and rise at least a quarter of the height
     assert c.rising_cracks >= 2 and c.rise_fraction >= 0.5
+
+
+@pytest.mark.slow
+def test_default_cube_cracks_free_faces_and_rises_from_the_bottom():
+    counts, c = _cube_at_25h(get_scene("cube", "default"))
+    _assert_the_papers_cube_counts(counts, c)
+    # ... and cracks that run across the top face, not only cut in from its edges: breaks in
+    # its middle, a quarter of the side or more from every edge (measured 89; the diffusion
+    # cube below, whose face cracks start at the edges and come in with the drying front, 2:
+    # docs/fracture.md)
+    assert c.top_middle_breaks >= 20
 
 
 @pytest.mark.slow
@@ -64,14 +72,7 @@ def test_diffusion_cube_with_the_papers_curve_meets_the_cube_criteria():
     cfg = api.change(api.load_scene(Path(__file__).parent.parent / "demos" / "cube_diffusion.json"),
                      hours=25.0)
     assert cfg.drying.model == "diffusion" and cfg.moisture.shrinkage_curve == "paper"
-    sim, broken = _run_keeping_alive(cfg)
-    lat = sim.lattice
-    counts = {t: int(broken[t].sum()) for t in (13.0, 17.0, 25.0)}
-    assert 0 < counts[13.0] < counts[17.0] < counts[25.0]
-    c = cube_cracks(sim.model.x_rest, lat.spring_nodes, broken[25.0], lat.cell_size)
-    assert c.top_face_breaks >= 20
-    assert c.side_breaks_above_foot >= 20
-    assert c.rising_cracks >= 2 and c.rise_fraction >= 0.5
+    _assert_the_papers_cube_counts(*_cube_at_25h(cfg))
 
 
 @pytest.mark.slow
