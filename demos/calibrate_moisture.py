@@ -278,7 +278,8 @@ def main(argv=None):
     ap.add_argument("--fit", action="store_true", help="refit beta and E on the h = 0.1 quarter plate first")
     ap.add_argument("--cost", action="store_true", help="only time moisture steps on a 24^3 cube")
     ap.add_argument("--scan", action="store_true", help="only refit E for several D laws (h = 0.2 quarter)")
-    ap.add_argument("--curve", choices=("linear", "paper"), default="linear",
+    from tacrack.physics.moisture import SHRINKAGE_CURVES
+    ap.add_argument("--curve", choices=SHRINKAGE_CURVES, default="linear",
                     help="the shrinkage curve A(w) (moisture.shrinkage_curve): linear in the water "
                          "lost (default) or the paper's A(t) read against the water lost")
     ap.add_argument("--law", action="append", default=[], metavar="D_WET,BETA",

@@ -238,24 +238,31 @@ def test_implicit_steps_far_above_the_explicit_limit():
     assert w.max() == pytest.approx(p.residual_moisture, abs=1e-3)
 
 
+def _quarter_plate_rms(params, dt_h, h=0.2):
+    """The quarter plate (5 x 1 x 0.4 cm, base and symmetry planes sealed) at cell h dried
+    0-25 h in steps of dt_h: (RMS of its volume-weighted mean A(w) against the paper's A(t),
+    its evaporating area)."""
+    lat = build_box((5.0, 1.0, 0.4), h, density=PAPER_CLAY.density)
+    sealed = plane_face_mask(lat, 2, 0.0) | plane_face_mask(lat, 1, 0.0) | plane_face_mask(lat, 0, 0.0)
+    field = MoistureField(lat, params)
+    field.set_evaporating_faces(exposed_face_mask(lat, sealed=sealed))
+    steps = int(round(25.0 / dt_h))
+    a = [field.mean_shrink_ratio()]
+    for _ in range(steps):
+        field.step(dt_h * HOUR)
+        a.append(field.mean_shrink_ratio())
+    t = np.arange(steps + 1) * dt_h
+    return np.sqrt(np.mean((np.array(a) - PAPER_CLAY.shrink_ratio(t)) ** 2)), field.evaporating_area()
+
+
 def test_plate_follows_the_paper_shrinkage_with_the_defaults():
     """Reference: the paper's A(t) (the 10 x 2 x 0.4 cm plate, cubic clamped at 0.89).
     The defaults were fitted so that the plate's volume-weighted mean of A(w) follows it
     with RMS 0.0029 over 0-25 h at h = 0.1 and 0.05 cm (docs/moisture.md); here the
     quarter plate (symmetry planes sealed) at h = 0.2 cm, 0.25 h steps, must stay within
     the issue's 0.003."""
-    h = 0.2
-    lat = build_box((5.0, 1.0, 0.4), h, density=PAPER_CLAY.density)
-    sealed = plane_face_mask(lat, 2, 0.0) | plane_face_mask(lat, 1, 0.0) | plane_face_mask(lat, 0, 0.0)
-    field = MoistureField(lat)
-    field.set_evaporating_faces(exposed_face_mask(lat, sealed=sealed))
-    assert field.evaporating_area() == pytest.approx(5.0 + 5 * 0.4 + 1 * 0.4, rel=1e-13)
-    a = [field.mean_shrink_ratio()]
-    for _ in range(100):
-        field.step(0.25 * HOUR)
-        a.append(field.mean_shrink_ratio())
-    t = np.arange(101) * 0.25
-    rms = np.sqrt(np.mean((np.array(a) - PAPER_CLAY.shrink_ratio(t)) ** 2))
+    rms, area = _quarter_plate_rms(MoistureParams(), dt_h=0.25)
+    assert area == pytest.approx(5.0 + 5 * 0.4 + 1 * 0.4, rel=1e-13)
     assert rms <= 0.003, rms
 
 
@@ -292,21 +299,10 @@ def test_plate_follows_the_paper_shrinkage_with_the_papers_curve():
     plate at h = 0.2, docs/moisture.md 'The shrinkage curve'), a third of the lowest D the
     linear curve allows, the RMS over 0-25 h is 0.0027; the issue's bound is 0.003. With the
     linear curve the same law misses it (negative control: 0.0045)."""
-    h = 0.2
-    lat = build_box((5.0, 1.0, 0.4), h, density=PAPER_CLAY.density)
-    sealed = plane_face_mask(lat, 2, 0.0) | plane_face_mask(lat, 1, 0.0) | plane_face_mask(lat, 0, 0.0)
-    rms = {}
-    for curve in ("paper", "linear"):
-        p = MoistureParams(diffusivity_wet=3e-6, diffusivity_decay=0.0, evaporation_rate=3.7701e-6,
-                           shrinkage_curve=curve)
-        field = MoistureField(lat, p)
-        field.set_evaporating_faces(exposed_face_mask(lat, sealed=sealed))
-        a = [field.mean_shrink_ratio()]
-        for _ in range(250):
-            field.step(0.1 * HOUR)
-            a.append(field.mean_shrink_ratio())
-        t = np.arange(251) * 0.1
-        rms[curve] = np.sqrt(np.mean((np.array(a) - PAPER_CLAY.shrink_ratio(t)) ** 2))
+    rms = {curve: _quarter_plate_rms(MoistureParams(diffusivity_wet=3e-6, diffusivity_decay=0.0,
+                                                   evaporation_rate=3.7701e-6,
+                                                   shrinkage_curve=curve), dt_h=0.1)[0]
+           for curve in ("paper", "linear")}
     assert rms["paper"] <= 0.003, rms
     assert rms["linear"] > 0.004, rms
 

@@ -139,6 +139,7 @@ class MoistureParams:
 
 
 SHRINKAGE_CURVES = ("linear", "paper")
+"""the ``curve`` names; a name's index is the kernels' curve flag"""
 
 
 def shrink_ratio(w, clay: Clay = PAPER_CLAY, curve: str = "linear"):
@@ -617,7 +618,7 @@ class MoistureField:
         """out[s] = A(mean w of spring s's two nodes)."""
         a3, a2, a1, a0 = (float(c) for c in clay.shrink_coefficients)
         spring_shrink_ratio_kernel(self.w, spring_nodes, out, a0, float(clay.shrink_limit),
-                                   int(self.params.shrinkage_curve == "paper"), a3, a2, a1,
+                                   SHRINKAGE_CURVES.index(self.params.shrinkage_curve), a3, a2, a1,
                                    float(clay.limit_time()))
 
     # --- stepping ---------------------------------------------------------------------

@@ -15,6 +15,7 @@ import numpy as np
 import taichi as ti
 
 from tacrack.model import Model
+from tacrack.physics.moisture import SHRINKAGE_CURVES
 from tacrack.solvers import kernels as K
 from tacrack.solvers import graphs
 from tacrack.state import State
@@ -125,7 +126,7 @@ class Mechanics:
         paper's) for the drying kernel."""
         clay = self.model.config.clay
         if "node_moisture" in self.state.dev:
-            curve = int(self.model.config.moisture.shrinkage_curve == "paper")
+            curve = SHRINKAGE_CURVES.index(self.model.config.moisture.shrinkage_curve)
             return self.state.dev["node_moisture"], 1, float(clay.shrink_coefficients[3]), curve
         if self._no_moisture is None:
             self._no_moisture = ti.ndarray(ti.f64, shape=1)
