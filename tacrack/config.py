@@ -150,6 +150,15 @@ class SolverConfig:
     tolerance: float = 1e-4
     """relaxation ends when RMS(net force) <= tolerance * RMS(force scale); a node's force scale is
     the sum of the magnitudes of the spring and gravity forces acting on it"""
+    break_reduction: float | None = None
+    """static: a break round's relaxation stops once its residual has fallen to this fraction of
+    what the round left (or to ``tolerance``, if that is looser); None: to ``tolerance``. The
+    residual a break leaves is local, so its fall is the same at any lattice size: 0.05 is about
+    one Newton step (the first falls by ~0.03). The step still ends in a relaxation to
+    ``tolerance`` (a check), and more break rounds follow if that moves springs past their
+    threshold, so every step ends in the same equilibrium test; breaks within the step are
+    chosen on a less converged lattice (docs/benchmarks.md, 'Break rounds relaxed by a
+    fraction')"""
     max_newton: int = 60
     """Newton iterations before the relaxation gives up with an error"""
     cg_tolerance: float = 0.1
@@ -353,6 +362,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "local_radius": "int [1, 16]",
         "drying_step_h": "float (0, 100]",
         "tolerance": "float (0, 1)",
+        "break_reduction": "float? (0, 1)",
         "max_newton": "int [1, 1000000]",
         "cg_tolerance": "float (0, 1)",
         "max_cg": "int [1, 10000000]",

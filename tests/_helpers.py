@@ -51,3 +51,31 @@ def dry_all_uniformly(mech: Mechanics, t_hours: float, law="total"):
     mech.state.set("spring_surface", True)
     mech.state.sync()
     mech.dry(t_hours, incremental=law == "incremental")
+
+
+def numpy_balance(sim):
+    """(RMS net force, RMS force scale) over free nodes, in numpy (glued cube: no anchors,
+    the base held; the model of kernels.node_force written out again)."""
+    st, m, lat = sim.state, sim.model, sim.lattice
+    assert not np.any(m.node_anchor_k)  # glued: no friction anchors to write out
+    x = st.pull("x")
+    alive = st.spring_alive
+    a, b = lat.spring_nodes[alive, 0], lat.spring_nodes[alive, 1]
+    e = x[b] - x[a]
+    length = np.linalg.norm(e, axis=1)
+    t = st.pull("spring_k")[alive] * (length - st.pull("spring_rest")[alive])
+    f_s = (t / length)[:, None] * e
+    n = len(x)
+    force = np.zeros((n, 3))
+    for c in range(3):
+        force[:, c] = np.bincount(a, f_s[:, c], n) - np.bincount(b, f_s[:, c], n)
+    force[:, 2] -= lat.node_mass * m.gravity
+    pen = np.where((x[:, 0] <= m.table_x_max) & (x[:, 2] < m.table_z), m.table_z - x[:, 2], 0.0)
+    force[:, 2] += m.contact_k * pen
+    scale = lat.node_mass * m.gravity + np.bincount(a, np.abs(t), n) + np.bincount(b, np.abs(t), n)
+    fixed = st.node_fixed()
+    for c in range(3):
+        force[(fixed >> c) & 1 == 1, c] = 0.0
+    free = fixed != 7
+    return (float(np.sqrt((force[free] ** 2).sum(axis=1).mean())),
+            float(np.sqrt((scale[free] ** 2).mean())))

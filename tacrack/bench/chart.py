@@ -67,6 +67,8 @@ SETTINGS = [
                                        "solver.tolerance": 1e-5, "solver.preconditioner": "multigrid"}),
     ("sequential 0.1 h multigrid, local relaxation", {**SEQ_MG, "solver.local_relax": True}),
     ("sequential 0.1 h additive multigrid", {**SEQ_MG, "solver.multigrid_cycle": "additive"}),
+    ("default, break rounds relaxed by 0.1", {**SEQ_MG, "solver.break_reduction": 0.1}),
+    ("default, break rounds relaxed by 0.03", {**SEQ_MG, "solver.break_reduction": 0.03}),
 ]
 
 FIELDS = ["setting", "changes", "cells", "hours", "wall_s", "first_break_h", "newton", "cg"] + [

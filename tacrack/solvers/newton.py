@@ -135,9 +135,11 @@ class NewtonPCG:
         self.host_syncs = 0
         """host round trips the PCG made (counted for the GPU path's benchmark)"""
 
-    def solve(self, problem: Problem | None = None) -> NewtonResult:
+    def solve(self, problem: Problem | None = None, reduction: float | None = None) -> NewtonResult:
         """Bring the state's x to a stationary point of Phi from where it is (warm start).
-        Leaves the spring geometry current at the final x."""
+        ``reduction``: stop once the relative residual is that fraction of the starting one,
+        if that is looser than the settings' tolerance. Leaves the spring geometry current at
+        the final x."""
         problem = problem or Problem()
         mech, st = self.mech, self.settings
         tol = st.tolerance
@@ -148,6 +150,8 @@ class NewtonPCG:
         phi = problem.objective(mech, mech.x)
         rel = res / scale0
         out.history.append(rel)
+        if reduction is not None:
+            tol = max(tol, reduction * rel)
         damp, damp_unit = 0.0, mech.model.damp_unit
         stalled_at_rounding = False
         while out.newton_iterations < st.max_newton and rel > tol and math.isfinite(rel):

@@ -115,12 +115,19 @@ class LocalProblem(Problem):
 
 class QuasiStatic:
     """The stepper of ``solver.method = 'static'``: relax, break, relax, ... With
-    ``local_relax``: relax, break, relax locally, break, ..., relax globally (the check)."""
+    ``local_relax``: relax, break, relax locally, break, ..., relax globally (the check). With
+    ``break_reduction``: relax, break, relax until the residual the round left has fallen by
+    that fraction, break, ..., relax to the tolerance (the check), and more rounds if that
+    moved any spring past its threshold."""
 
-    def __init__(self, mech: Mechanics, settings: NewtonSettings, *, local_relax: bool = False):
+    def __init__(self, mech: Mechanics, settings: NewtonSettings, *, local_relax: bool = False,
+                 break_reduction: float | None = None):
         self.mech = mech
         self.newton = NewtonPCG(mech, settings)
         self.local_relax = local_relax
+        self.break_reduction = break_reduction
+        """a break round's relaxation stops at this fraction of its starting residual (None:
+        at the tolerance)"""
         self.local_rings, self.local_growth = LOCAL_RINGS, LOCAL_GROWTH
         self.local_max_fraction = LOCAL_MAX_FRACTION
         self._start_rings = LOCAL_RINGS
@@ -135,11 +142,14 @@ class QuasiStatic:
     def step(self, host, hours: float):
         self.relax(host, role="step")
         self._start_rings = self.local_rings  # per step: a resumed run does the same
-        unchecked = False  # a local relaxation since the last global one
+        unchecked = False  # a local or loose relaxation since the last one to the tolerance
         while True:
             if host.break_round():
                 if self.local_relax:
                     unchecked = self.relax_local(host)  # False: it relaxed globally
+                elif self.break_reduction is not None:
+                    self.relax(host, role="break", reduction=self.break_reduction)
+                    unchecked = True
                 else:
                     self.relax(host, role="break")
             elif unchecked:
@@ -148,17 +158,18 @@ class QuasiStatic:
             else:
                 break
 
-    def relax(self, host, role: str = "step") -> NewtonResult:
+    def relax(self, host, role: str = "step", reduction: float | None = None) -> NewtonResult:
         """Bring the lattice to rest. A relaxation that stalls because the lattice is on
         its way through a large motion (a piece swinging down on a thin ligament) has
         springs past their threshold in its last iterate: those break, as they would
         during the swing, and the relaxation resumes. If nothing is past threshold,
         pieces hanging by a hinge are frozen and it resumes; else the error stands.
         ``role`` (what the observers are told): 'settle', 'step' (after drying), 'break'
-        (after a break round), 'check' (after local relaxations)."""
+        (after a break round), 'check' (after local or loose relaxations). ``reduction``:
+        stop at that fraction of the starting residual if looser than the tolerance."""
         while True:
             try:
-                r = self.newton.solve()
+                r = self.newton.solve(reduction=reduction)
             except RelaxationError as exc:
                 host.count(exc.newton_iterations, exc.cg_iterations)
                 self.mech.geometry()

@@ -58,7 +58,8 @@ def make_stepper(mech, solver_config) -> Stepper:
     settings = NewtonSettings.from_config(solver_config)
     if solver_config.method == "static":
         from tacrack.solvers.static import QuasiStatic
-        return QuasiStatic(mech, settings, local_relax=solver_config.local_relax)
+        return QuasiStatic(mech, settings, local_relax=solver_config.local_relax,
+                           break_reduction=solver_config.break_reduction)
     if solver_config.method == "dynamic":
         from tacrack.solvers.dynamic import ExplicitIntegrator
         return ExplicitIntegrator(mech, dt_factor=solver_config.dt_factor,
