@@ -118,6 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--drying-step", type=_positive(float), help="drying increment [h]")
     s.add_argument("--tolerance", type=_positive(float), help="relaxation tolerance (relative force residual)")
     s.add_argument("--max-newton", type=_positive(int), help="Newton iteration cap per relaxation")
+    s.add_argument("--break-reduction", type=_positive(float), metavar="FRACTION",
+                   help="static: relax a break round only until its residual falls to this "
+                        "fraction of what the round left (each step still ends at the "
+                        "tolerance; e.g. 0.05: faster, crack statistics within ~10 %%)")
     s.add_argument("--dt-factor", type=_positive(float),
                    help="dynamic/implicit: step as a multiple of 2/omega_max (explicit: below ~1.78 is stable)")
     s.add_argument("--speedup", type=_positive(float), help="dynamic: drying seconds per simulated second")
@@ -224,6 +228,7 @@ def config_from_args(args) -> SceneConfig:
                       ("spread", "drying.threshold_spread"), ("solver", "solver.method"),
                       ("fracture", "solver.fracture"), ("drying_step", "solver.drying_step_h"),
                       ("tolerance", "solver.tolerance"), ("max_newton", "solver.max_newton"),
+                      ("break_reduction", "solver.break_reduction"),
                       ("dt_factor", "solver.dt_factor"), ("speedup", "solver.drying_speedup")):
         v = getattr(args, flag)
         if v is not None:
@@ -344,7 +349,8 @@ def main(argv=None) -> int:
 
 
 SCENE_FLAGS = ("hours", "seed", "cells", "thickness", "support", "stiffness_law", "spread", "solver",
-               "fracture", "drying_step", "tolerance", "max_newton", "dt_factor", "speedup")
+               "fracture", "drying_step", "tolerance", "max_newton", "break_reduction",
+               "dt_factor", "speedup")
 """options that change the scene (refused with --resume: it continues the saved scene)"""
 
 

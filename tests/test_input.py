@@ -240,6 +240,8 @@ CLI_CASES = [
     (["cube", "--max-newton", "0"], ["--max-newton"]),
     (["cube", "--max-newton", "2.5"], ["--max-newton", "integer"]),
     (["cube", "--max-newton", "1e9"], ["--max-newton"]),
+    (["cube", "--break-reduction", "1.5"], ["break_reduction", "(0, 1)"]),
+    (["cube", "--break-reduction", "0"], ["--break-reduction"]),
     (["cube", "--dt-factor", "inf"], ["--dt-factor", "finite"]),
     (["cube", "--dt-factor", "-1"], ["--dt-factor"]),
     (["cube", "--speedup", "0"], ["--speedup"]),

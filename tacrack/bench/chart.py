@@ -40,6 +40,11 @@ SEQ_MG = {"solver.fracture": "sequential", "solver.drying_step_h": 0.1, "solver.
           "solver.preconditioner": "multigrid"}
 """the cube's default now (``scenes.SEQUENTIAL_SOLVER``)"""
 
+R1_ADDITIVE = {**LOCAL_025, "solver.local_radius": 1, "solver.preconditioner": "multigrid",
+               "solver.multigrid_cycle": "additive"}
+"""39e3899's default policy (local, radius 1, 0.25 h) with the additive multigrid cycle: the
+setting of issue 11's timings against that commit (``demos/against_baseline.sh``)"""
+
 REFERENCE = ("reference: sequential 0.1 h 1e-6",
              {"solver.fracture": "sequential", "solver.drying_step_h": 0.1, "solver.tolerance": 1e-6,
               "solver.preconditioner": "jacobi"})
@@ -69,6 +74,10 @@ SETTINGS = [
     ("sequential 0.1 h additive multigrid", {**SEQ_MG, "solver.multigrid_cycle": "additive"}),
     ("default, break rounds relaxed by 0.1", {**SEQ_MG, "solver.break_reduction": 0.1}),
     ("default, break rounds relaxed by 0.03", {**SEQ_MG, "solver.break_reduction": 0.03}),
+    ("default, break rounds relaxed by 0.05", {**SEQ_MG, "solver.break_reduction": 0.05}),
+    ("local r1 additive multigrid (issue 11's runs)", R1_ADDITIVE),
+    ("local r1 additive multigrid, break rounds relaxed by 0.1",
+     {**R1_ADDITIVE, "solver.break_reduction": 0.1}),
 ]
 
 FIELDS = ["setting", "changes", "cells", "hours", "wall_s", "first_break_h", "newton", "cg"] + [
