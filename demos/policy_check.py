@@ -14,7 +14,8 @@ deepest crack below the top face:
 ``run`` simulates the scene with one named setting (``default``: the scene as it is;
 ``reference``: sequential breaking, 0.1 h drying step, tolerance 1e-6, multigrid: the
 chart's reference with multigrid; ``sequential``: ``scenes.SEQUENTIAL_SOLVER``;
-``sequential-jacobi``: the same with block-Jacobi; ``sequential-local``: with ``solver.local_relax``; ``local-0.1h`` and
+``sequential-jacobi``: the same with block-Jacobi; ``sequential-jacobi-loose``: that with break
+rounds relaxed by 0.05 (``solver.break_reduction``); ``sequential-local``: with ``solver.local_relax``; ``local-0.1h`` and
 ``local-r4``: the local policy with a 0.1 h step or radius 4) and appends a row of statistics
 at 13, 17 and 25 h (those up to the run's end) to ``out/policy/SCENE_PRESET[_TAG].jsonl``;
 ``compare`` prints each setting's relative differences from the reference (or from
@@ -48,6 +49,8 @@ SETTINGS = {
     "sequential": SEQ_MG,
     "sequential-jacobi": {**SEQ_MG, "solver.preconditioner": "jacobi"},
     "sequential-local": {**SEQ_MG, "solver.local_relax": True},
+    "sequential-jacobi-loose": {**SEQ_MG, "solver.preconditioner": "jacobi",
+                                "solver.break_reduction": 0.05},
     "local-0.1h": {**LOCAL_025, "solver.drying_step_h": 0.1},
     "local-r4": {**LOCAL_025, "solver.local_radius": 4},
 }
