@@ -158,7 +158,7 @@ class SolverConfig:
     ``tolerance`` (a check), and more break rounds follow if that moves springs past their
     threshold, so every step ends in the same equilibrium test; breaks within the step are
     chosen on a less converged lattice (docs/benchmarks.md, 'Break rounds relaxed by a
-    fraction')"""
+    fraction'). Not with ``local_relax``"""
     max_newton: int = 60
     """Newton iterations before the relaxation gives up with an error"""
     cg_tolerance: float = 0.1
@@ -727,6 +727,9 @@ CROSS_RULES = (
     (lambda c: c.moisture.residual_moisture < c.moisture.critical_moisture,
      lambda c: f"moisture.residual_moisture ({c.moisture.residual_moisture:g}) must be below "
                f"moisture.critical_moisture ({c.moisture.critical_moisture:g})"),
+    (lambda c: not (c.solver.local_relax and c.solver.break_reduction is not None),
+     lambda c: "solver.break_reduction and solver.local_relax are two ways of relaxing break "
+               "rounds; set one of them"),
 )
 """(holds(config), message(config)) pairs checked after the field rules"""
 

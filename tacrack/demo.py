@@ -121,7 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--break-reduction", type=_positive(float), metavar="FRACTION",
                    help="static: relax a break round only until its residual falls to this "
                         "fraction of what the round left (each step still ends at the "
-                        "tolerance; e.g. 0.05: faster, crack statistics within ~10 %%)")
+                        "tolerance; e.g. 0.05: 10-30 %% faster, crack statistics moved by up to "
+                        "~14 %%: docs/benchmarks.md)")
     s.add_argument("--dt-factor", type=_positive(float),
                    help="dynamic/implicit: step as a multiple of 2/omega_max (explicit: below ~1.78 is stable)")
     s.add_argument("--speedup", type=_positive(float), help="dynamic: drying seconds per simulated second")

@@ -104,3 +104,8 @@ def test_same_seed_same_cracks_with_loose_break_rounds():
 def test_break_reduction_must_be_a_fraction(bad):
     with pytest.raises(ConfigError, match="break_reduction"):
         _cube(8, 1.0, **{"solver.break_reduction": bad})
+
+
+def test_break_reduction_and_local_relaxation_are_not_combined():
+    with pytest.raises(ConfigError, match="break_reduction and solver.local_relax"):
+        _cube(8, 1.0, **{"solver.break_reduction": 0.1, "solver.local_relax": True})
