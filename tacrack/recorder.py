@@ -398,6 +398,8 @@ class Recorder:
         self.frame_index = 0
         self._lines: list[str] = []
         """metrics.csv's rows as written, after the header"""
+        self._compact: dict[int, dict] = {}
+        """the compact form of the full frames not yet rewritten compact (``_demote``)"""
         self._metrics_size: int | None = None
         """bytes of metrics.csv as last written"""
         self._dir = self.out_dir
@@ -469,8 +471,9 @@ class Recorder:
         folder); the first frame of a run that replaces a folder commits the replacement."""
         if self.out_dir is not None:
             name = f"frame_{self.frame_index:05d}.npz"
-            _save_npz(self._dir / "snapshots" / name, dict(burst=burst, **snapshot),
-                      store_noisy=True)
+            full = dict(burst=burst, **snapshot)
+            _save_npz(self._dir / "snapshots" / name, full, store_noisy=True)
+            self._compact[self.frame_index] = compact_snapshot(full)
             frame.snapshot = name
             self._lines.append(_csv_line(frame.row()))
             try:
@@ -488,9 +491,16 @@ class Recorder:
         return frame
 
     def _demote(self, index: int):
-        """Rewrite frame ``index`` compact (once FULL_FRAMES newer ones hold the state)."""
+        """Rewrite frame ``index`` compact (once FULL_FRAMES newer ones hold the state): from
+        the compact copy made when it was written, without reading it back, if it is still
+        there (``demote_frame`` otherwise)."""
         if index >= 0:
-            demote_frame(self._dir / "snapshots" / f"frame_{index:05d}.npz")
+            path = self._dir / "snapshots" / f"frame_{index:05d}.npz"
+            compact = self._compact.pop(index, None)
+            if compact is not None and path.is_file():
+                _save_npz(path, compact)
+            else:
+                demote_frame(path)
 
     def _drop_staging(self):
         """A replacing run that ends before its first frame: the earlier run stays."""

@@ -203,7 +203,8 @@ class Simulation:
         st.spring_exposed_time[new_surface] = self.t if self.config.drying.crack_clock == "own" else 0.0
         st.spring_broken[springs] = True
         self.disturbed[self.lattice.spring_nodes[springs].ravel()] = True
-        st.changed("spring_alive", "spring_surface", "spring_exposed_time")
+        st.changed("spring_alive", index=np.concatenate([springs, released]))
+        st.changed("spring_surface", "spring_exposed_time", index=new_surface)
         self.result.breaks.append(BreakEvent(self.t, springs))
         self.released_count += len(released)
         if self.moisture is not None:
@@ -213,27 +214,41 @@ class Simulation:
         # after the first check every unsupported piece is frozen at once; if these breaks
         # split no piece (each broken spring's ends still share an alive neighbour), no
         # piece is new, so none can be unsupported
+        dead = np.concatenate([springs, released])
         if self._pieces_checked and still_joined(self.model.csr, self.lattice.spring_nodes,
-                                                 st.spring_alive,
-                                                 np.concatenate([springs, released])):
-            loose = np.zeros(self.lattice.node_count, dtype=bool)
+                                                 st.spring_alive, dead):
+            loose, lab = np.zeros(self.lattice.node_count, dtype=bool), None
         else:
             self._pieces_checked = True
-            loose = supports.unsupported_nodes(self.lattice, st.spring_alive, st.node_held,
-                                               self.model.node_anchor_k, st.node_frozen)
-        fell = self._drop(loose) if loose.any() and self.model.gravity > 0 else None
+            loose, lab = supports.unsupported_nodes(self.lattice, st.spring_alive, st.node_held,
+                                                    self.model.node_anchor_k, st.node_frozen,
+                                                    labels=True)
+        fell = self._drop(loose, lab) if loose.any() and self.model.gravity > 0 else None
         if fell is not None:
             self._freeze(fell, "fell", quiet=True)  # _drop said where they came to rest
             loose &= ~fell
         self._freeze(loose, "broke off without support")
         # a node left without any spring carries nothing and is carried by nothing: on a
         # resting base its anchor and the one-sided contact alone leave it all but free,
-        # which stalls the relaxation (docs/fracture.md); it stays where it is
-        alive_ends = self.lattice.spring_nodes[st.spring_alive].ravel()
-        lone = (np.bincount(alive_ends, minlength=self.lattice.node_count) == 0) & ~st.node_frozen
-        self._freeze(lone, "left without springs", quiet=True)
+        # which stalls the relaxation (docs/fracture.md); it stays where it is. Only the
+        # ends of the springs that went now can have become so.
+        ends = np.unique(self.lattice.spring_nodes[dead].ravel())
+        lone = np.zeros(self.lattice.node_count, dtype=bool)
+        lone[ends[~self._has_alive_spring(ends)]] = True
+        self._freeze(lone & ~st.node_frozen, "left without springs", quiet=True)
         st.sync()
         self.notify("break", springs=springs, released=released)
+
+    def _has_alive_spring(self, nodes: np.ndarray) -> np.ndarray:
+        """Per node of ``nodes``: whether any of its springs is alive (the model's CSR)."""
+        off, _, spr = self.model.csr
+        start, count = off[nodes], off[nodes + 1] - off[nodes]
+        if not len(nodes):
+            return np.zeros(0, dtype=bool)
+        owner = np.repeat(np.arange(len(nodes)), count)
+        slot = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        alive = self.state.spring_alive[spr[np.repeat(start, count) + slot]]
+        return np.bincount(owner, alive, len(nodes)) > 0
 
     def freeze_hinged(self) -> int:
         st = self.state
@@ -243,7 +258,7 @@ class Simulation:
         st.sync()
         return int(nodes.sum())
 
-    def _drop(self, loose: np.ndarray):
+    def _drop(self, loose: np.ndarray, lab: np.ndarray | None = None):
         """Let each piece of ``loose`` nodes that holds an intact tet fall as a rigid body to
         its rest on the floor (``physics.falling``; the table a box down to the floor); its
         nodes are then frozen there. Pieces without an intact tet (debris the renderer does
@@ -251,7 +266,8 @@ class Simulation:
         from tacrack.physics.falling import Obstacles, fall
         from tacrack.recorder import FallEvent
         st, lat, m = self.state, self.lattice, self.model
-        lab = fragments(lat.node_count, lat.spring_nodes, st.spring_alive)
+        if lab is None:  # the pieces' labels (``fragments`` of the alive springs)
+            lab = fragments(lat.node_count, lat.spring_nodes, st.spring_alive)
         drawn = np.zeros(lat.node_count, dtype=bool)
         drawn[lat.tet_nodes[st.tet_intact].ravel()] = True
         pieces = np.unique(lab[loose & drawn])

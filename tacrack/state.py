@@ -66,6 +66,8 @@ class State:
         self.host: dict[str, np.ndarray] = {}
         self.dev = {}
         self._dirty: set[str] = set()
+        self._partial: dict[str, list] = {}
+        """host fields changed at some entries only: the index arrays (``changed``)"""
         self._ti = ti
         for name in list(self.fields):
             self._allocate(name)
@@ -115,16 +117,23 @@ class State:
             self.host[name][...] = value
             self.changed(name)
 
-    def changed(self, *names: str):
-        """Mark host fields edited in place; ``sync`` uploads them."""
+    def changed(self, *names: str, index=None):
+        """Mark host fields edited in place; ``sync`` uploads them. ``index``: only these
+        entries changed (``sync`` uploads just them: a break edits a few springs of
+        hundreds of thousands)."""
         for n in names:
             if n in ("node_held", "node_frozen"):
                 self._dirty.add("node_fixed")
             elif self.fields[n].device == "host":
-                self._dirty.add(n)
+                if index is None:
+                    self._dirty.add(n)
+                    self._partial.pop(n, None)
+                elif n not in self._dirty:
+                    self._partial.setdefault(n, []).append(np.asarray(index, dtype=np.int64))
 
     def sync(self):
-        """Upload every host field marked changed (the one host -> device path)."""
+        """Upload every host field marked changed (the one host -> device path): whole, or
+        the entries ``changed(..., index=)`` named."""
         for name in sorted(self._dirty):
             if name == "node_fixed":
                 fixed = self.node_fixed()
@@ -133,7 +142,15 @@ class State:
             else:
                 a = self.host[name]
                 self.dev[name].from_numpy(a.astype(np.int32) if a.dtype == bool else a)
+        for name, parts in sorted(self._partial.items()):
+            idx = np.unique(np.concatenate(parts))
+            if len(idx):
+                a = self.host[name][idx]
+                from tacrack.solvers.kernels import scatter
+                scatter(self.dev[name], idx,
+                        a.astype(np.int32 if a.dtype == bool or a.dtype.kind == "i" else np.float64))
         self._dirty.clear()
+        self._partial.clear()
 
     def pull(self, name: str) -> np.ndarray:
         """Numpy copy of a field (device fields read back: the one device -> host path)."""
@@ -190,3 +207,4 @@ def new_state(model: Model) -> State:
     st.set("node_held", model.held0)
     st.sync()
     return st
+

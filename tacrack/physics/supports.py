@@ -69,12 +69,14 @@ def supporting_nodes(held: np.ndarray, anchor_k: np.ndarray) -> np.ndarray:
     return ((held & HELD_Z) != 0) | (anchor_k > 0)
 
 
-def unsupported_nodes(lattice, spring_alive, held, anchor_k, frozen) -> np.ndarray:
+def unsupported_nodes(lattice, spring_alive, held, anchor_k, frozen, *, labels=False):
     """Not-yet-frozen nodes of pieces (joined by alive springs) with no supporting node: a
-    quasi-static solve of a free piece under gravity has no equilibrium."""
+    quasi-static solve of a free piece under gravity has no equilibrium. ``labels``: also
+    return the pieces' labels (``topology.fragments`` of ``spring_alive``)."""
     lab = fragments(lattice.node_count, lattice.spring_nodes, spring_alive)
     supported = np.unique(lab[supporting_nodes(held, anchor_k)])
-    return ~np.isin(lab, supported) & ~frozen
+    loose = ~np.isin(lab, supported) & ~frozen
+    return (loose, lab) if labels else loose
 
 
 def hinged_nodes(lattice, tet_intact, held, anchor_k, frozen) -> np.ndarray:

@@ -63,6 +63,13 @@ def _moisture_shrink_ratio(w, a_wet, limit, curve, a3, a2, a1, t_limit):
 
 
 @ti.kernel
+def scatter(dst: nd, idx: nd, val: nd):
+    """dst[idx[i]] = val[i] (``State.sync`` of a host field changed at a few entries)."""
+    for i in idx:
+        dst[idx[i]] = val[i]
+
+
+@ti.kernel
 def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
                 spring_exposed_time: nd, spring_rest0: nd, spring_spread: nd,
                 spring_weight: nd, spring_ratio_a: nd, spring_k: nd, spring_rest: nd, spring_threshold: nd,
