@@ -97,6 +97,8 @@ class Simulation:
         self._pieces_checked = False
         """whether break_springs has looked for unsupported pieces once (then only a split
         can make new ones)"""
+        self._fragments = None
+        """(fragment count, alive springs it was counted for): ``fragment_count``"""
         self.disturbed = np.zeros(self.lattice.node_count, dtype=bool)
         """nodes whose loads changed since the last relaxation took it (the ends of springs
         broken since; a stepper may relax near them first and clears it)"""
@@ -218,6 +220,8 @@ class Simulation:
         if self._pieces_checked and still_joined(self.model.csr, self.lattice.spring_nodes,
                                                  st.spring_alive, dead):
             loose, lab = np.zeros(self.lattice.node_count, dtype=bool), None
+            if self._fragments is not None:  # no piece split or went: the count stands
+                self._fragments = (self._fragments[0], int(st.spring_alive.sum()))
         else:
             self._pieces_checked = True
             loose, lab = supports.unsupported_nodes(self.lattice, st.spring_alive, st.node_held,
@@ -320,8 +324,13 @@ class Simulation:
 
     # --- reading the state ----------------------------------------------------------------
     def fragment_count(self) -> int:
-        return fragment_count(self.lattice.node_count, self.lattice.spring_nodes,
-                              self.state.spring_alive)
+        """Pieces with an alive spring; remembered while the breaks since split no piece
+        (``break_springs``: ``still_joined``), for as many alive springs as then."""
+        alive = int(self.state.spring_alive.sum())
+        if self._fragments is None or self._fragments[1] != alive:
+            self._fragments = (fragment_count(self.lattice.node_count, self.lattice.spring_nodes,
+                                              self.state.spring_alive), alive)
+        return self._fragments[0]
 
     def deepest_crack(self) -> float:
         """[cm] rest depth of the deepest broken spring's deeper end (0 without a break)."""
