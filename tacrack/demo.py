@@ -501,7 +501,9 @@ def _main(argv, where) -> int:
               f"in {out}", file=sys.stderr)
         return 1
     except OSError as exc:
-        print(f"tacrack: error: cannot write the output at {sim.t:.2f} h ({exc.strerror or exc}); "
+        failed = sim.recorder.failed_frame  # frames are written a step or so behind the run
+        hour = failed.time_h if failed is not None else sim.t
+        print(f"tacrack: error: cannot write the output at {hour:.2f} h ({exc.strerror or exc}); "
               f"{_kept(sim, out)}", file=sys.stderr)
         return 1
     where["stage"] = "rendered run"

@@ -25,6 +25,13 @@ removed and the new ones renamed in (``commit_staging``). A run stopped before i
 first frame leaves the earlier run as it was. Only files of tacrack's own names are
 ever removed (``owned_files``); anything else in the folder is left alone.
 
+In the background: ``Recorder.write`` hands a frame's files to one writer thread and
+returns; the thread writes them in order (snapshot, metrics.csv, the compact rewrite of
+an older frame) while the run computes the next steps. The next ``write`` and ``close``
+wait for it first, so at most one frame is in flight, and a write that failed raises
+there (``frame_index`` then counts the frames written, ``failed_frame`` is the one that
+was not). A kill loses at most the frame in flight: its files are the ones above.
+
 Continuing (``find_checkpoint``, ``Recorder.continuing``): the last snapshot whose
 metrics row is there and which reads back whole is the checkpoint; metrics.csv is cut
 back to the rows up to it, later snapshots and the render / export outputs (made from
@@ -39,6 +46,7 @@ import json
 import math
 import os
 import re
+import threading
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -385,6 +393,11 @@ def lattice_arrays(model) -> dict:
                 scene=cfg.to_json())
 
 
+BACKGROUND = True
+"""frames written by a writer thread while the run goes on (module docstring); False: in
+``write`` itself"""
+
+
 class Recorder:
     """Writes a run's folder; ``out_dir`` None records frames in memory only.
 
@@ -400,6 +413,12 @@ class Recorder:
         """metrics.csv's rows as written, after the header"""
         self._compact: dict[int, dict] = {}
         """the compact form of the full frames not yet rewritten compact (``_demote``)"""
+        self.background = BACKGROUND
+        """whether frames are written by the writer thread (module docstring)"""
+        self._thread: threading.Thread | None = None
+        self._job = self._job_error = None
+        self.failed_frame: Frame | None = None
+        """the frame whose write failed (``wait``), if one did"""
         self._metrics_size: int | None = None
         """bytes of metrics.csv as last written"""
         self._dir = self.out_dir
@@ -468,14 +487,41 @@ class Recorder:
 
     def write(self, frame: Frame, snapshot: dict, *, burst: bool = False) -> Frame:
         """Write a frame's snapshot, then metrics.csv with its row (none without an output
-        folder); the first frame of a run that replaces a folder commits the replacement."""
-        if self.out_dir is not None:
-            name = f"frame_{self.frame_index:05d}.npz"
-            full = dict(burst=burst, **snapshot)
-            _save_npz(self._dir / "snapshots" / name, full, store_noisy=True)
-            self._compact[self.frame_index] = compact_snapshot(full)
-            frame.snapshot = name
-            self._lines.append(_csv_line(frame.row()))
+        folder); the first frame of a run that replaces a folder commits the replacement.
+        The files are written by the writer thread (module docstring: in the background)
+        once the previous frame's are; ``snapshot`` must not change afterwards (a
+        ``snapshot_dict`` is numpy copies). Raises the previous frame's write error, if
+        any, before taking this one."""
+        if self.out_dir is None:
+            self.frame_index += 1
+            return frame
+        self.wait()
+        index = self.frame_index
+        frame.snapshot = f"frame_{index:05d}.npz"
+        line = _csv_line(frame.row())
+        job = (index, frame, dict(burst=burst, **snapshot), line)
+        self.frame_index += 1
+        if not self.background:
+            self._run_job(job)
+            return frame
+        self._job, self._job_error = job, None
+        self._thread = threading.Thread(target=self._background_job, args=(job,),
+                                        name="tacrack-recorder", daemon=True)
+        self._thread.start()
+        return frame
+
+    def _background_job(self, job):
+        try:
+            self._run_job(job)
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread (``wait``)
+            self._job_error = exc
+
+    def _run_job(self, job):
+        index, frame, full, line = job
+        try:
+            _save_npz(self._dir / "snapshots" / frame.snapshot, full, store_noisy=True)
+            self._compact[index] = compact_snapshot(full)
+            self._lines.append(line)
             try:
                 self._write_metrics()
             except BaseException:
@@ -486,9 +532,22 @@ class Recorder:
                 # finished by the next run in the folder, never dropped
                 self._staging, self._dir = None, self.out_dir
                 commit_staging(self.out_dir)
-            self._demote(self.frame_index - FULL_FRAMES)
-        self.frame_index += 1
-        return frame
+        except BaseException:
+            self.frame_index, self.failed_frame = index, frame
+            self._compact.pop(index, None)
+            raise
+        self._demote(index - FULL_FRAMES)
+
+    def wait(self):
+        """Wait for the frame in flight; raise its write error, if it had one."""
+        thread = self._thread
+        if thread is None:
+            return
+        thread.join()  # an interrupt here leaves it in flight: the next wait joins it again
+        self._thread, self._job = None, None
+        if self._job_error is not None:
+            exc, self._job_error = self._job_error, None
+            raise exc
 
     def _demote(self, index: int):
         """Rewrite frame ``index`` compact (once FULL_FRAMES newer ones hold the state): from
@@ -510,7 +569,12 @@ class Recorder:
             self._staging, self._dir = None, self.out_dir
 
     def close(self):
-        self._drop_staging()
+        """Wait for the frame in flight (raising its write error), then drop a staging
+        folder that never got its first frame."""
+        try:
+            self.wait()
+        finally:
+            self._drop_staging()
 
 
 SNAPSHOT_NAMES = {"x": "node_position", "v": "node_velocity"}

@@ -369,7 +369,11 @@ class Simulation:
             tip_sag_cm=sag, breaks_this_step=self._breaks_since_frame, break_cap_hit=self._cap_hit,
             released_springs=self.released_count, mean_moisture=self.mean_moisture(),
             moisture_s=round(self._moisture_wall, 3), deepest_crack_cm=self.deepest_crack())
-        self.recorder.write(frame, snap, burst=burst)
+        try:
+            self.recorder.write(frame, snap, burst=burst)
+        except BaseException:
+            self._forget_failed_frame()
+            raise
         newton = getattr(self.stepper, "newton", None)
         if newton is not None:  # a run resumed from this frame starts without solver history
             newton.forget_history()
@@ -404,6 +408,7 @@ class Simulation:
     def run(self, hours: float | None = None, *, on_frame=None) -> RunResult:
         cfg = self.config
         t_end = cfg.hours if hours is None else hours
+        ended = False
         try:
             if self.recorder.frame_index == 0:
                 self.stepper.settle(self)
@@ -431,6 +436,20 @@ class Simulation:
                     continue
                 if on_frame:
                     on_frame(f)
+            ended = True
         finally:
-            self.recorder.close()
+            try:
+                self.recorder.close()  # the frame in flight written, or its error raised
+            except BaseException:
+                self._forget_failed_frame()
+                if ended:
+                    raise
+                # else the error that ended the run stands; the frames are counted right
         return self.result
+
+    def _forget_failed_frame(self):
+        """Drop the frame whose files could not be written from the result (the recorder
+        writes in the background, so the failure comes a frame late)."""
+        bad = self.recorder.failed_frame
+        if bad is not None:
+            self.result.frames = [f for f in self.result.frames if f is not bad]

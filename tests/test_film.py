@@ -230,16 +230,16 @@ def test_a_stop_before_the_last_compaction_is_finished_by_resume(tmp_path, monke
     cfg = local_cube("tiny")
     Simulation(cfg, out_dir=tmp_path / "ref").run()
     skipped = []
-    real = recorder.demote_frame
+    real = recorder.Recorder._demote
 
-    def flaky(path):
-        if path.name == "frame_00002.npz":  # the last one a 6-frame run compacts
-            skipped.append(path)
+    def flaky(self, index):
+        if index == 2:  # the last one a 6-frame run compacts
+            skipped.append(index)
             return
-        real(path)
-    monkeypatch.setattr(recorder, "demote_frame", flaky)
+        real(self, index)
+    monkeypatch.setattr(recorder.Recorder, "_demote", flaky)
     Simulation(cfg, out_dir=tmp_path / "run").run()
-    monkeypatch.setattr(recorder, "demote_frame", real)
+    monkeypatch.setattr(recorder.Recorder, "_demote", real)
     assert skipped
     with np.load(tmp_path / "run" / "snapshots" / "frame_00002.npz") as z:
         assert "compact" not in z.files

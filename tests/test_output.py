@@ -176,6 +176,9 @@ def test_a_full_disk_keeps_every_frame_before_it(tmp_path, capsys, monkeypatch, 
         assert not (out / "lattice.npz").exists()
         return
     frames = (fail_at - 1) // 2  # snapshots written whole before the failure
+    # the hour of the frame that failed (frame 3, at 3 h), though the recorder's writer thread
+    # reports it when the run is a frame further on
+    assert "cannot write the output at 3.00 h" in err[0], err
     assert [p.name for p in snaps] == [f"frame_{k:05d}.npz" for k in range(frames)]
     for p in snaps:
         _whole(p)
@@ -190,6 +193,15 @@ def test_a_full_disk_keeps_every_frame_before_it(tmp_path, capsys, monkeypatch, 
     assert code == 0, err
     assert not (out / "panel.png").exists() and not list(out.glob("still_*.png"))  # stale renders
     assert_same_run(reference[0], out)
+
+
+def test_frames_written_in_the_background_are_the_ones_written_in_place(tmp_path, monkeypatch,
+                                                                        reference):
+    """The writer thread (recorder.BACKGROUND, the default) changes when the files are
+    written, not what they hold: the same folder byte for byte as with writes in place."""
+    monkeypatch.setattr(recorder, "BACKGROUND", False)
+    Simulation(TINY, out_dir=tmp_path / "in_place").run()
+    assert_same_run(reference[0], tmp_path / "in_place")
 
 
 # --- replacing a folder that holds an earlier run --------------------------------------------
