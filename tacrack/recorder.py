@@ -505,8 +505,9 @@ class Recorder:
             self._run_job(job)
             return frame
         self._job, self._job_error = job, None
+        # not a daemon: a process that ends without ``close`` still waits for the frame
         self._thread = threading.Thread(target=self._background_job, args=(job,),
-                                        name="tacrack-recorder", daemon=True)
+                                        name="tacrack-recorder", daemon=False)
         self._thread.start()
         return frame
 

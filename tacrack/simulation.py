@@ -245,10 +245,10 @@ class Simulation:
 
     def _has_alive_spring(self, nodes: np.ndarray) -> np.ndarray:
         """Per node of ``nodes``: whether any of its springs is alive (the model's CSR)."""
-        off, _, spr = self.model.csr
-        start, count = off[nodes], off[nodes + 1] - off[nodes]
         if not len(nodes):
             return np.zeros(0, dtype=bool)
+        off, _, spr = self.model.csr
+        start, count = off[nodes], off[nodes + 1] - off[nodes]
         owner = np.repeat(np.arange(len(nodes)), count)
         slot = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
         alive = self.state.spring_alive[spr[np.repeat(start, count) + slot]]
