@@ -416,7 +416,7 @@ class Recorder:
         self.background = BACKGROUND
         """whether frames are written by the writer thread (module docstring)"""
         self._thread: threading.Thread | None = None
-        self._job = self._job_error = None
+        self._job_error = None
         self.failed_frame: Frame | None = None
         """the frame whose write failed (``wait``), if one did"""
         self._metrics_size: int | None = None
@@ -504,7 +504,7 @@ class Recorder:
         if not self.background:
             self._run_job(job)
             return frame
-        self._job, self._job_error = job, None
+        self._job_error = None
         # not a daemon: a process that ends without ``close`` still waits for the frame
         self._thread = threading.Thread(target=self._background_job, args=(job,),
                                         name="tacrack-recorder", daemon=False)
@@ -545,7 +545,7 @@ class Recorder:
         if thread is None:
             return
         thread.join()  # an interrupt here leaves it in flight: the next wait joins it again
-        self._thread, self._job = None, None
+        self._thread = None
         if self._job_error is not None:
             exc, self._job_error = self._job_error, None
             raise exc

@@ -32,7 +32,7 @@ from tacrack.model import build_model
 from tacrack.physics import fracture, supports
 from tacrack.physics.geometry import build_body
 from tacrack.physics.surface_state import break_springs
-from tacrack.physics.topology import fragment_count, fragments, still_joined, tet_pieces
+from tacrack.physics.topology import csr_rows, fragment_count, fragments, still_joined, tet_pieces
 from tacrack.recorder import Frame, Recorder, snapshot_dict
 from tacrack.solvers.ops import Mechanics
 from tacrack.solvers.stepper import make_stepper
@@ -205,7 +205,8 @@ class Simulation:
         st.spring_exposed_time[new_surface] = self.t if self.config.drying.crack_clock == "own" else 0.0
         st.spring_broken[springs] = True
         self.disturbed[self.lattice.spring_nodes[springs].ravel()] = True
-        st.changed("spring_alive", index=np.concatenate([springs, released]))
+        dead = np.concatenate([springs, released])
+        st.changed("spring_alive", index=dead)
         st.changed("spring_surface", "spring_exposed_time", index=new_surface)
         self.result.breaks.append(BreakEvent(self.t, springs))
         self.released_count += len(released)
@@ -216,7 +217,6 @@ class Simulation:
         # after the first check every unsupported piece is frozen at once; if these breaks
         # split no piece (each broken spring's ends still share an alive neighbour), no
         # piece is new, so none can be unsupported
-        dead = np.concatenate([springs, released])
         if self._pieces_checked and still_joined(self.model.csr, self.lattice.spring_nodes,
                                                  st.spring_alive, dead):
             loose, lab = np.zeros(self.lattice.node_count, dtype=bool), None
@@ -237,22 +237,13 @@ class Simulation:
         # which stalls the relaxation (docs/fracture.md); it stays where it is. Only the
         # ends of the springs that went now can have become so.
         ends = np.unique(self.lattice.spring_nodes[dead].ravel())
+        touching = csr_rows(self.model.csr[0], self.model.csr[2], ends)
+        held = self.lattice.spring_nodes[touching[st.spring_alive[touching]]].ravel()
         lone = np.zeros(self.lattice.node_count, dtype=bool)
-        lone[ends[~self._has_alive_spring(ends)]] = True
+        lone[ends[~np.isin(ends, held)]] = True
         self._freeze(lone & ~st.node_frozen, "left without springs", quiet=True)
         st.sync()
         self.notify("break", springs=springs, released=released)
-
-    def _has_alive_spring(self, nodes: np.ndarray) -> np.ndarray:
-        """Per node of ``nodes``: whether any of its springs is alive (the model's CSR)."""
-        if not len(nodes):
-            return np.zeros(0, dtype=bool)
-        off, _, spr = self.model.csr
-        start, count = off[nodes], off[nodes + 1] - off[nodes]
-        owner = np.repeat(np.arange(len(nodes)), count)
-        slot = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-        alive = self.state.spring_alive[spr[np.repeat(start, count) + slot]]
-        return np.bincount(owner, alive, len(nodes)) > 0
 
     def freeze_hinged(self) -> int:
         st = self.state

@@ -142,11 +142,12 @@ class State:
             else:
                 a = self.host[name]
                 self.dev[name].from_numpy(a.astype(np.int32) if a.dtype == bool else a)
+        if self._partial:
+            from tacrack.solvers.kernels import scatter  # (taichi kernels: imported on use)
         for name, parts in sorted(self._partial.items()):
             idx = np.unique(np.concatenate(parts))
             if len(idx):
                 a = self.host[name][idx]
-                from tacrack.solvers.kernels import scatter
                 scatter(self.dev[name], idx,
                         a.astype(np.int32 if a.dtype == bool or a.dtype.kind == "i" else np.float64))
         self._dirty.clear()

@@ -178,6 +178,18 @@ def node_depth(x_rest: np.ndarray, cell_size: float, source: np.ndarray) -> np.n
     return grid[tuple(ijk.T)]
 
 
+def csr_rows(offsets: np.ndarray, values: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """The entries of ``rows`` of a CSR array (``values[offsets[r]:offsets[r + 1]]`` for each
+    r in ``rows``, concatenated): e.g. the neighbours or springs of some nodes through the
+    node -> (neighbour, spring) adjacency."""
+    start, stop = offsets[rows], offsets[rows + 1]
+    lens = stop - start
+    if lens.sum() == 0:
+        return np.zeros(0, dtype=np.int64)
+    first = np.repeat(start - np.cumsum(lens) + lens, lens)
+    return values[first + np.arange(lens.sum())]
+
+
 def still_joined(csr, spring_nodes: np.ndarray, spring_alive: np.ndarray, dead) -> bool:
     """Whether the ends of every spring in ``dead`` (springs no longer alive) are still
     joined by two alive springs through a common neighbour. If so, removing them split no

@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from tacrack.physics.topology import fragments
+from tacrack.physics.topology import csr_rows, fragments
 from tacrack.solvers.newton import NewtonPCG, NewtonResult, NewtonSettings, Problem, RelaxationError
 from tacrack.solvers.ops import Mechanics
 
@@ -56,16 +56,6 @@ LOCAL_MAX_FRACTION = 0.5
 instead (the kernels sweep the whole lattice either way)"""
 
 
-def _neighbours(offsets: np.ndarray, neighbour: np.ndarray, nodes: np.ndarray) -> np.ndarray:
-    """Every lattice neighbour of ``nodes`` (with repeats), through the node->spring CSR."""
-    start, stop = offsets[nodes], offsets[nodes + 1]
-    lens = stop - start
-    if lens.sum() == 0:
-        return np.zeros(0, dtype=np.int64)
-    first = np.repeat(start - np.cumsum(lens) + lens, lens)
-    return neighbour[first + np.arange(lens.sum())]
-
-
 class Region:
     """Nodes by lattice distance (springs, over every lattice spring, broken or not) from
     a set of seed nodes, found ring by ring as far as asked (breadth first)."""
@@ -81,7 +71,7 @@ class Region:
     def explore(self, rings: int):
         """Distances known up to ``rings`` (or the seeds' whole connected part)."""
         while self.reached < rings and len(self.frontier):
-            nb = np.unique(_neighbours(self.offsets, self.neighbour, self.frontier))
+            nb = np.unique(csr_rows(self.offsets, self.neighbour, self.frontier))
             nb = nb[self.dist[nb] < 0]
             self.reached += 1
             self.dist[nb] = self.reached
