@@ -144,6 +144,118 @@ def test_the_cycle_is_symmetric_positive_definite(additive, first_dense, cases):
         assert asym(lambda v: _apply(newton, v, post=False)) > 1e-6  # 10^9 x the bound
 
 
+def _level_one_reference(mech, mg, damp, leave_out=None):
+    """P^T A P in numpy, with A = K_psd + the node terms + damp M written out densely from
+    the springs' stored geometry (``_dense_tangent``'s operator, ha clamped at 0) and P the
+    rigid motions of level 1's aggregates (centre the mean of the members, arm over the
+    aggregate's side, held rows zero), computed here from positions and masks; and the same
+    with every term taken by its absolute value (the rounding bound's sum; an arm as its
+    size plus its own rounding's). ``leave_out``:
+    a spring left out (the negative control)."""
+    lv = mg.levels[0]
+    n = mech.node_count
+    x = mech.x.to_numpy()
+    fixed = mech.node_fixed.to_numpy()
+    free = np.stack([((fixed >> c) & 1) == 0 for c in range(3)], axis=1).astype(float)
+    d = mech.spring_dir.to_numpy()
+    ha0, hb0 = mech.spring_ha.to_numpy(), mech.spring_hb.to_numpy()
+    ha = np.maximum(ha0, 0.0)
+    hb = ha0 + hb0 - ha
+    ks = ha[:, None, None] * np.eye(3) + hb[:, None, None] * d[:, :, None] * d[:, None, :]
+    ks_abs = np.abs(ha)[:, None, None] * np.eye(3) + (np.abs(hb)[:, None, None]
+                                                       * np.abs(d[:, :, None] * d[:, None, :]))
+    if leave_out is not None:
+        ks[leave_out] = 0.0
+    a, b = mech.model.lattice.spring_nodes.T
+    dense, dense_abs = np.zeros((n, 3, n, 3)), np.zeros((n, 3, n, 3))
+    for out, k in ((dense, ks), (dense_abs, ks_abs)):
+        np.add.at(out, (a, slice(None), a), k)
+        np.add.at(out, (b, slice(None), b), k)
+        np.add.at(out, (a, slice(None), b), -k if out is dense else k)
+        np.add.at(out, (b, slice(None), a), -k if out is dense else k)
+    table_z, table_x_max, contact_k = mech.table_args()
+    anchor = mech.anchor_k_eff.to_numpy()
+    contact = np.where((x[:, 0] <= table_x_max) & (x[:, 2] < table_z), contact_k, 0.0)
+    diag = np.stack([anchor, anchor, contact], axis=1) + damp * mech.model.dev.node_mass.to_numpy()[:, None]
+    idx = np.arange(n)
+    for c in range(3):
+        dense[idx, c, idx, c] += diag[:, c]
+        dense_abs[idx, c, idx, c] += np.abs(diag[:, c])
+    centre = np.zeros((lv.count, 3))
+    np.add.at(centre, lv.agg, x)
+    centre /= np.bincount(lv.agg, minlength=lv.count)[:, None]
+    arm = (x - centre[lv.agg]) / lv.size
+    prol = np.zeros((n, 3, lv.count, 6))
+    for c in range(3):
+        prol[idx, c, lv.agg, c] = free[:, c]
+    cross = np.zeros((n, 3, 3))
+    cross[:, 0, 1], cross[:, 0, 2] = -arm[:, 2], arm[:, 1]
+    cross[:, 1, 0], cross[:, 1, 2] = arm[:, 2], -arm[:, 0]
+    cross[:, 2, 0], cross[:, 2, 1] = -arm[:, 1], arm[:, 0]
+    for c in range(3):
+        prol[idx, c, lv.agg, 3:] = -free[:, c, None] * cross[:, c, :]
+    p = prol.reshape(3 * n, 6 * lv.count)
+    ref = (p.T @ dense.reshape(3 * n, 3 * n) @ p).reshape(lv.count, 6, lv.count, 6)
+    # an arm is a difference of positions over the side: rounded to eps |x| / size, not to
+    # eps |arm|, so the rounding budget takes each arm as |arm| + 2 max|x| / size
+    big = np.abs(arm) + 2.0 * np.abs(x).max() / lv.size
+    prol_abs = np.abs(prol)
+    for c in range(3):
+        for k in range(3):
+            if k != c:
+                prol_abs[idx, c, lv.agg, 3 + k] = free[:, c] * big[:, 3 - c - k]
+    p_abs = prol_abs.reshape(3 * n, 6 * lv.count)
+    ref_abs = (p_abs.T @ dense_abs.reshape(3 * n, 3 * n) @ p_abs).reshape(
+        lv.count, 6, lv.count, 6)
+    return ref, ref_abs
+
+
+@pytest.mark.parametrize("first", [2, 3])
+def test_the_first_coarse_operator_is_the_galerkin_product_of_the_tangent(first):
+    """Level 1's blocks (``assemble_springs``: a spring inside an aggregate as one term,
+    across two as four; ``assemble_nodes``) against P^T A P written out densely in numpy
+    (``_level_one_reference``) on the 6^3 resting cube (partial masks, frozen nodes, anchors),
+    its positions disturbed by 3 % of h (springs in tension and in compression, base nodes
+    in contact with the table), 10 springs broken and damp > 0. Reference: each entry is a
+    sum of at most a few thousand products (the springs and nodes of two aggregates, each
+    spring's 3 x 3 block times two prolongator rows), each summed term good to a few eps of
+    its size, so |error| <= n eps sum |terms| (the classic bound on a recursive sum; n < 10^3
+    terms in one block here); the bound 10^3 eps times the entry's sum of absolute terms,
+    in which each arm counts as |arm| + 2 max|x| / side (an arm is a difference of positions
+    over the side, so it is rounded to eps |x| / side: two computations of it differ by that).
+    Negative control: the same reference with one spring left out misses the assembly by
+    more than that bound."""
+    mech, lat = _resting_cube(6)
+    rng = np.random.default_rng(3)
+    x = mech.state.pull("x") + 0.03 * 0.5 * rng.standard_normal((lat.node_count, 3))
+    mech.state.set("x", x)
+    alive = mech.state.spring_alive.copy()
+    alive[rng.choice(len(alive), 10, replace=False)] = False
+    mech.state.set("spring_alive", alive)
+    mech.state.sync()
+    newton = _newton(mech, "multigrid")
+    newton.multigrid = mg = MG.Multigrid(mech, first=first)
+    mech.geometry()
+    assert mech.spring_ha.to_numpy().min() < 0.0 < mech.spring_ha.to_numpy().max()
+    table_z = mech.table_args()[0]
+    assert (mech.x.to_numpy()[:, 2] < table_z).any()  # some nodes in contact
+    damp = 0.3 * mech.model.damp_unit
+    mg.setup(damp)
+    lv = mg.levels[0]
+    assert (lv.term_code < 0).any() and (lv.term_code >= 0).any()
+    got = np.zeros((lv.count, 6, lv.count, 6))
+    got[lv.rows, :, lv.cols, :] = lv.dev["val"].to_numpy()
+    ref, ref_abs = _level_one_reference(mech, mg, damp)
+    bound = 1e3 * EPS * ref_abs
+    assert np.all(np.abs(got - ref) <= bound)
+    assert np.abs(ref).max() > 1e6 * bound.max()  # the bound is far below the entries
+    inside = np.nonzero(alive & (lv.agg[lat.spring_nodes[:, 0]] == lv.agg[lat.spring_nodes[:, 1]]))[0]
+    across = np.nonzero(alive & (lv.agg[lat.spring_nodes[:, 0]] != lv.agg[lat.spring_nodes[:, 1]]))[0]
+    for s in (inside[0], across[0]):  # one spring of each kind of term left out: seen
+        miss, _ = _level_one_reference(mech, mg, damp, leave_out=s)
+        assert np.any(np.abs(got - miss) > bound)
+
+
 def _equilibrium_bound(mech, kmat, tol_scale):
     """Largest position error of a relaxation that met RMS(f) <= TOL x RMS(scale): the
     residual's 2-norm is at most sqrt(N_free) TOL RMS(scale), and |dx| <= |f| / lambda_min of

@@ -427,53 +427,145 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
     return mg_cycle
 
 
+@ti.func
+def _free(fixed):
+    """1 for each component of a node that is not held, 0 for each held one."""
+    f = ti.Vector([1.0, 1.0, 1.0])
+    for c in ti.static(range(3)):
+        if (fixed >> c) & 1:
+            f[c] = 0.0
+    return f
+
+
+@ti.func
+def _cross_matrix(v):
+    """[v]x, with [v]x w = v x w."""
+    return ti.Matrix([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
 @ti.kernel
-def assemble_springs(offset: nd, code: nd, spring_nodes: nd, prol: nd, spring_dir: nd,
-                     spring_ha: nd, spring_hb: nd, val: nd):
-    """Level 1's blocks from the springs, gathered per block (a fixed order: deterministic):
-    block e sums sign P_a^T K_s P_b over its terms, code = 4 s + role (0: a = b = the spring's
-    first node, 1: both its second, 2: first and second, -; 3: second and first, -), K_s the
-    spring's PSD tangent block (ha clamped at 0, as ``kernels.block_jacobi``)."""
+def first_prolongation(offset: nd, member: nd, x: nd, node_fixed: nd, size: ti.f64,
+                       centre: nd, arm0: nd, prol0: nd):
+    """Level 1's aggregates: each one's centre (the mean of its members' positions, summed in
+    member order), each node's arm to it over the aggregate's side (``arm0``) and its rows of
+    the tentative prolongator P = F [I | -[arm]x] (``prol0``, F the node's free components:
+    held rows zero)."""
+    for a in centre:
+        c = ti.Vector([0.0, 0.0, 0.0])
+        for t in range(offset[a], offset[a + 1]):
+            c += x[member[t]]
+        c /= ti.max(offset[a + 1] - offset[a], 1)
+        centre[a] = c
+        for t in range(offset[a], offset[a + 1]):
+            i = member[t]
+            arm = (x[i] - c) / size
+            arm0[i] = arm
+            f = _free(node_fixed[i])
+            cr = _cross_matrix(arm)
+            pm = ti.Matrix.zero(ti.f64, 3, 6)
+            for r in ti.static(range(3)):
+                pm[r, r] = f[r]
+                for k in ti.static(range(3)):
+                    pm[r, 3 + k] = -f[r] * cr[r, k]
+            prol0[i] = pm
+
+
+@ti.kernel
+def assemble_springs(offset: nd, code: nd, spring_nodes: nd, arm0: nd, node_fixed: nd,
+                     spring_dir: nd, spring_ha: nd, spring_hb: nd, val: nd):
+    """Level 1's blocks from the springs, gathered per block (a fixed order: deterministic).
+    With P_n = F_n [I | -A_n] a node's prolongator rows (A_n = [arm_n]x, F_n its free
+    components) and K_s a spring's PSD tangent block (ha clamped at 0, as
+    ``kernels.block_jacobi``), a spring s = (i, j) puts sum over its two ends' pairs of
+    sign P_a^T K_s P_b into its aggregates' blocks. A term code c >= 0 is one pair of a
+    spring whose ends lie in two aggregates, c = 4 s + role (0: a = b = i, +; 1: a = b = j,
+    +; 2: a = i, b = j, -; 3: a = j, b = i, -), each
+        P_a^T K P_b = [[M, -M A_b], [A_a M, -A_a M A_b]],  M = F_a K F_b;
+    c < 0 is a spring s = -c - 1 inside one aggregate, its four pairs (all in the diagonal
+    block) summed as one, (P_i - P_j)^T K (P_i - P_j) with P_i - P_j = [G | -H],
+    G = F_i - F_j, H = F_i A_i - F_j A_j:
+        [[G K G, -G K H], [-(G K H)^T, H^T K H]]."""
     for e in val:
         acc = ti.Matrix.zero(ti.f64, 6, 6)
         for t in range(offset[e], offset[e + 1]):
-            s = code[t] // 4
-            role = code[t] % 4
+            c = code[t]
+            s = c // 4 if c >= 0 else -c - 1
             i, j = spring_nodes[s, 0], spring_nodes[s, 1]
-            ni, nj = i, j
-            sign = -1.0
-            if role == 0:
-                nj, sign = i, 1.0
-            elif role == 1:
-                ni, sign = j, 1.0
-            elif role == 3:
-                ni, nj = j, i
             d = ti.cast(spring_dir[s], ti.f64)
             ha0, hb0 = ti.cast(spring_ha[s], ti.f64), ti.cast(spring_hb[s], ti.f64)
             ha = ti.max(ha0, 0.0)
             hb = ha0 + hb0 - ha
             ks = ha * ti.Matrix.identity(ti.f64, 3) + hb * d.outer_product(d)
-            acc += sign * (prol[ni].transpose() @ (ks @ prol[nj]))
+            if c < 0:
+                fi, fj = _free(node_fixed[i]), _free(node_fixed[j])
+                g = fi - fj
+                ai, aj = _cross_matrix(arm0[i]), _cross_matrix(arm0[j])
+                hm = ti.Matrix.zero(ti.f64, 3, 3)
+                for r in ti.static(range(3)):
+                    for k in ti.static(range(3)):
+                        hm[r, k] = fi[r] * ai[r, k] - fj[r] * aj[r, k]
+                kh = ks @ hm
+                hkh = hm.transpose() @ kh
+                for r in ti.static(range(3)):
+                    for k in ti.static(range(3)):
+                        acc[r, k] += g[r] * ks[r, k] * g[k]
+                        acc[r, 3 + k] -= g[r] * kh[r, k]
+                        acc[3 + k, r] -= g[r] * kh[r, k]
+                        acc[3 + r, 3 + k] += hkh[r, k]
+            else:
+                role = c % 4
+                na, nb = i, j
+                sign = -1.0
+                if role == 0:
+                    nb, sign = i, 1.0
+                elif role == 1:
+                    na, sign = j, 1.0
+                elif role == 3:
+                    na, nb = j, i
+                fa, fb = _free(node_fixed[na]), _free(node_fixed[nb])
+                m = ti.Matrix.zero(ti.f64, 3, 3)
+                for r in ti.static(range(3)):
+                    for k in ti.static(range(3)):
+                        m[r, k] = sign * fa[r] * ks[r, k] * fb[k]
+                ab = _cross_matrix(arm0[nb])
+                aa = _cross_matrix(arm0[na])
+                mab = m @ ab
+                am = aa @ m
+                amab = aa @ mab
+                for r in ti.static(range(3)):
+                    for k in ti.static(range(3)):
+                        acc[r, k] += m[r, k]
+                        acc[r, 3 + k] -= mab[r, k]
+                        acc[3 + r, k] += am[r, k]
+                        acc[3 + r, 3 + k] -= amab[r, k]
         val[e] = acc
 
 
 @ti.kernel
-def assemble_nodes(offset: nd, member: nd, slot_diag: nd, prol: nd, x: nd, node_mass: nd,
-                   anchor_k: nd, val: nd, table_z: ti.f64, table_x_max: ti.f64,
-                   contact_k: ti.f64, damp: ti.f64):
-    """Add every node's own terms (contact, friction anchor, damp M) to its aggregate's
-    diagonal block."""
+def assemble_nodes(offset: nd, member: nd, slot_diag: nd, arm0: nd, x: nd, node_mass: nd,
+                   node_fixed: nd, anchor_k: nd, val: nd, table_z: ti.f64,
+                   table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
+    """Add every node's own terms (contact, friction anchor, damp M: a diagonal dg) to its
+    aggregate's diagonal block: P^T diag(dg) P = [[D, -D A], [A D, -A D A]], D = F diag(dg)."""
     for a in slot_diag:
         acc = ti.Matrix.zero(ti.f64, 6, 6)
         for t in range(offset[a], offset[a + 1]):
             i = member[t]
             dg = K._node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, anchor_k[i])
             dg += damp * node_mass[i]
-            pm = prol[i]
-            for c in ti.static(range(3)):
-                for r in ti.static(range(6)):
-                    pm[c, r] = pm[c, r] * dg[c]
-            acc += prol[i].transpose() @ pm
+            dv = dg * _free(node_fixed[i])
+            am = _cross_matrix(arm0[i])
+            da = ti.Matrix.zero(ti.f64, 3, 3)
+            for r in ti.static(range(3)):
+                for k in ti.static(range(3)):
+                    da[r, k] = dv[r] * am[r, k]
+            ada = am @ da
+            for r in ti.static(range(3)):
+                acc[r, r] += dv[r]
+                for k in ti.static(range(3)):
+                    acc[r, 3 + k] -= da[r, k]
+                    acc[3 + k, r] -= da[r, k]
+                    acc[3 + r, 3 + k] -= ada[r, k]
         val[slot_diag[a]] += acc
 
 
@@ -594,10 +686,16 @@ class Multigrid:
         lv.slot_aa, lv.slot_bb = lookup(ia, ia), lookup(ib, ib)
         lv.slot_ab, lv.slot_ba = lookup(ia, ib), lookup(ib, ia)
         lv.slot_diag = lookup(np.arange(nc), np.arange(nc))
-        # the terms of each level-1 block, in a fixed order (``assemble_springs``)
-        slots = np.concatenate([lv.slot_aa, lv.slot_bb, lv.slot_ab, lv.slot_ba])
-        codes = (4 * np.arange(len(a), dtype=np.int64)[None, :]
-                 + np.arange(4, dtype=np.int64)[:, None]).ravel()
+        # the terms of each level-1 block, in a fixed order (``assemble_springs``): a spring
+        # across two aggregates gives four (one per pair of its ends), one inside an
+        # aggregate one (its four pairs summed: -(s + 1))
+        s = np.arange(len(a), dtype=np.int64)
+        inside = ia == ib
+        across = ~inside
+        slots = np.concatenate([lv.slot_aa[inside], lv.slot_aa[across], lv.slot_bb[across],
+                                lv.slot_ab[across], lv.slot_ba[across]])
+        codes = np.concatenate([-(s[inside] + 1)] + [4 * s[across] + role
+                                                     for role in range(4)])
         order = np.argsort(slots, kind="stable")
         lv.term_code = codes[order].astype(np.int32)
         lv.term_offset = np.concatenate([[0], np.cumsum(np.bincount(slots, minlength=len(lv.rows)))]
@@ -625,6 +723,7 @@ class Multigrid:
         lvs = self.levels
         self.prol0 = ti.Matrix.ndarray(3, 6, ti.f64, shape=max(n, 1))
         self.arm0 = ti.Vector.ndarray(3, ti.f64, shape=max(n, 1))
+        self.centre0 = ti.Vector.ndarray(3, ti.f64, shape=max(lvs[0].count if lvs else 1, 1))
         # the additive cycle's restriction: each node's place among its aggregate's members
         # and the members' shares there (the V-cycle gets one-element stand-ins)
         many = n if (self.additive and lvs) else 1
@@ -714,26 +813,18 @@ class Multigrid:
     def _assemble_first(self, damp):
         mech, m = self.mech, self.mech.model
         lv = self.levels[0]
-        x = mech.x.to_numpy()
-        fixed = mech.node_fixed.to_numpy()
-        free = np.stack([((fixed >> c) & 1) == 0 for c in range(3)], axis=1).astype(np.float64)
-        cnt = np.maximum(np.diff(lv.offset), 1)
-        centre = np.stack([np.bincount(lv.agg, x[:, c], lv.count) for c in range(3)], 1)
-        centre /= cnt[:, None]
-        prol = np.zeros((len(x), 3, 6))
-        prol[:, :, :3] = np.eye(3)
-        arm = (x - centre[lv.agg]) / lv.size
-        prol[:, :, 3:] = -_cross(arm)
-        self.arm0.from_numpy(arm)
-        prol *= free[:, :, None]
-        self.prol0.from_numpy(prol)
+        first_prolongation(lv.dev["offset"], lv.dev["member"], mech.x, mech.node_fixed,
+                           lv.size, self.centre0, self.arm0, self.prol0)
+        centre = self.centre0.to_numpy()
         lv.centre = centre
         v = lv.dev
         md = m.dev
-        assemble_springs(v["term_offset"], v["term_code"], md.spring_nodes, self.prol0,
-                         mech.spring_dir, mech.spring_ha, mech.spring_hb, v["val"])
-        assemble_nodes(v["offset"], v["member"], v["slot_diag"], self.prol0, mech.x,
-                       md.node_mass, mech.anchor_k_eff, v["val"], *mech.table_args(), damp)
+        assemble_springs(v["term_offset"], v["term_code"], md.spring_nodes, self.arm0,
+                         mech.node_fixed, mech.spring_dir, mech.spring_ha, mech.spring_hb,
+                         v["val"])
+        assemble_nodes(v["offset"], v["member"], v["slot_diag"], self.arm0, mech.x,
+                       md.node_mass, mech.node_fixed, mech.anchor_k_eff, v["val"],
+                       *mech.table_args(), damp)
         return v["val"].to_numpy()
 
     def _galerkin(self, up, lv, vals_up, i):
