@@ -268,6 +268,9 @@ def taichi_cache_dir() -> str | None:
 
 def init_taichi(arch: str):
     import taichi as ti
+
+    from tacrack.solvers.taichi_compile import quicker_compiles
+    quicker_compiles()
     target = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "metal": ti.metal,
               "opengl": ti.opengl, "gpu": ti.gpu}[arch]
     cache = taichi_cache_dir()
