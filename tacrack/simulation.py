@@ -88,6 +88,8 @@ class Simulation:
         self.recorder = Recorder(out_dir, self.model)
         self.result = RunResult()
         self.released_count = 0
+        self.geometry_kept = False
+        """the last break round left the spring geometry current (``take_kept_geometry``)"""
         self.wall0 = time.perf_counter()
         self._iters = [0, 0]
         self._breaks_since_frame = 0
@@ -161,10 +163,12 @@ class Simulation:
         soften) what the fracture policy picks, within the per-step cap; returns how many
         springs it broke or softened."""
         s = self.config.solver
+        self.geometry_kept = False
         self.slip_round()
         over = fracture.select(s.fracture, self.mech.ratio(), self.lattice, self.model.csr,
                                s.local_radius)
         if len(over) == 0:
+            self.geometry_kept = True  # no spring changed (a slip moves anchors only)
             return 0
         # a cohesive spring passes up to one threshold per tooth before it breaks
         cap = s.max_breaks_per_step * len(self.model.tooth_strain)
@@ -174,6 +178,7 @@ class Simulation:
                 self.log(f"{self.t:.2f} h: break cap {s.max_breaks_per_step} per "
                          f"step hit; {len(over)} springs still past threshold")
             self._cap_hit = True
+            self.geometry_kept = True
             return 0
         over = over[:room]
         self.fail_springs(over)
@@ -185,6 +190,7 @@ class Simulation:
         next tooth and break past the last (``drying.SofteningTeeth``). ``count``: the
         breaks count in the step's (a break round's do; a stalled relaxation's do not)."""
         springs = np.asarray(springs, dtype=np.int64)
+        self.geometry_kept = False
         if self._teeth is not None:
             soft = springs
             springs = self._teeth.advance(springs)
@@ -243,7 +249,21 @@ class Simulation:
         lone[ends[~np.isin(ends, held)]] = True
         self._freeze(lone & ~st.node_frozen, "left without springs", quiet=True)
         st.sync()
+        # what the spring geometry reads changed only at the dead springs (no piece moved, no
+        # tooth or gauge changed): their entries are set as the geometry pass would set them,
+        # and the next break relaxation starts from the rest as it stands (``take_kept_geometry``)
+        self.geometry_kept = fell is None and self._teeth is None and self._gauge is None
+        if self.geometry_kept:
+            self.mech.clear_springs(dead)
         self.notify("break", springs=springs, released=released)
+
+    def take_kept_geometry(self) -> bool:
+        """Whether the spring geometry is still the one the last relaxation left at the
+        current positions, up to what ``break_round`` / ``break_springs`` set themselves: the
+        last break round changed nothing else it reads. Asked once (the answer is reset), by
+        the static solver before a break round's relaxation or a check."""
+        kept, self.geometry_kept = self.geometry_kept, False
+        return kept
 
     def freeze_hinged(self) -> int:
         st = self.state

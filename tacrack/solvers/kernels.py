@@ -171,6 +171,21 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
 
 
 @ti.kernel
+def clear_springs(idx: nd, spring_dir: nd, spring_tension: nd, spring_ha: nd, spring_hb: nd,
+                  spring_energy: nd, spring_ratio: nd):
+    """The geometry pass's values of a dead spring (``spring_geometry``, its else branch),
+    at the springs idx only."""
+    for t in idx:
+        s = idx[t]
+        spring_dir[s] = _stored(spring_dir, ti.Vector([0.0, 0.0, 0.0]))
+        spring_tension[s] = 0.0
+        spring_energy[s] = 0.0
+        spring_ha[s] = _stored(spring_ha, 0.0)
+        spring_hb[s] = _stored(spring_hb, 0.0)
+        spring_ratio[s] = 0.0
+
+
+@ti.kernel
 def clamp_tangent(spring_alive: nd, spring_k: nd, spring_ha: nd, spring_hb: nd, tooth: nd,
                   tooth_stiffness: nd, use_teeth: ti.i32):
     """The PSD tangent from the exact one ``spring_geometry`` left (at the same positions):

@@ -135,16 +135,19 @@ class NewtonPCG:
         self.host_syncs = 0
         """host round trips the PCG made (counted for the GPU path's benchmark)"""
 
-    def solve(self, problem: Problem | None = None, reduction: float | None = None) -> NewtonResult:
+    def solve(self, problem: Problem | None = None, reduction: float | None = None, *,
+              geometry_current: bool = False) -> NewtonResult:
         """Bring the state's x to a stationary point of Phi from where it is (warm start).
         ``reduction``: stop once the relative residual is that fraction of the starting one,
-        if that is looser than the settings' tolerance. Leaves the spring geometry current at
-        the final x."""
+        if that is looser than the settings' tolerance. ``geometry_current``: the caller
+        knows the spring geometry is current at x (``QuasiStatic.relax``), so the first pass
+        over the springs is skipped. Leaves the spring geometry current at the final x."""
         problem = problem or Problem()
         mech, st = self.mech, self.settings
         tol = st.tolerance
         out = NewtonResult()
-        mech.geometry()
+        if not geometry_current:
+            mech.geometry()
         res, scale0 = problem.residual(mech)
         scale0 = max(scale0, mech.model.force_scale_floor)
         phi = problem.objective(mech, mech.x)

@@ -146,6 +146,15 @@ class Mechanics:
                       self.spring_energy, self.spring_ratio, int(clamp), *self._gauge_args(),
                       *self._teeth_args())
 
+    def clear_springs(self, springs: np.ndarray):
+        """Set the geometry of dead springs as ``geometry`` would (zeros), at those alone."""
+        if len(springs) == 0:
+            return
+        idx = ti.ndarray(ti.i32, shape=len(springs))
+        idx.from_numpy(np.asarray(springs, dtype=np.int32))
+        K.clear_springs(idx, self.spring_dir, self.spring_tension, self.spring_ha,
+                        self.spring_hb, self.spring_energy, self.spring_ratio)
+
     def clamp_tangent(self):
         """The PSD tangent (``geometry(clamp=True)``) from the exact one the last ``geometry``
         left at the same positions, bit for bit, in a pass over k and ha only

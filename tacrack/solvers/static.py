@@ -47,6 +47,9 @@ def relax(mech: Mechanics, *, tolerance: float, max_newton: int = 60, cg_toleran
     return NewtonPCG(mech, NewtonSettings(tolerance, max_newton, cg_tolerance, max_cg)).solve()
 
 
+CHECK_KEPT_GEOMETRY = False
+"""tests: before every relaxation that starts from the kept spring geometry, recompute it
+and require the same values bit for bit (``_check_kept_geometry``)"""
 LOCAL_RINGS = 3
 """rings of lattice neighbours around the disturbed nodes a local relaxation starts with"""
 LOCAL_GROWTH = 2.0
@@ -103,6 +106,18 @@ class LocalProblem(Problem):
         return res * math.sqrt(max(1, mech.free_count)), self.budget
 
 
+def _check_kept_geometry(mech: Mechanics):
+    names = ("spring_dir", "spring_tension", "spring_ha", "spring_hb", "spring_energy",
+             "spring_ratio")
+    kept = [getattr(mech, n).to_numpy() for n in names]
+    mech.geometry()
+    for n, k in zip(names, kept):
+        fresh = getattr(mech, n).to_numpy()
+        if not np.array_equal(k, fresh):
+            raise AssertionError(f"kept {n} differs from the geometry pass at "
+                                 f"{int(np.sum(k != fresh))} entries")
+
+
 class QuasiStatic:
     """The stepper of ``solver.method = 'static'``: relax, break, relax, ... With
     ``local_relax``: relax, break, relax locally, break, ..., relax globally (the check). With
@@ -156,11 +171,19 @@ class QuasiStatic:
         pieces hanging by a hinge are frozen and it resumes; else the error stands.
         ``role`` (what the observers are told): 'settle', 'step' (after drying), 'break'
         (after a break round), 'check' (after local or loose relaxations). ``reduction``:
-        stop at that fraction of the starting residual if looser than the tolerance."""
+        stop at that fraction of the starting residual if looser than the tolerance.
+        A break relaxation or a check whose break round changed nothing else the spring
+        geometry reads (``Simulation.take_kept_geometry``) starts from the geometry as it
+        stands, without a pass over every spring; the same values, so the same iterates."""
+        take = getattr(host, "take_kept_geometry", None)
+        kept = bool(take and take()) and role in ("break", "check")
         while True:
+            if kept and CHECK_KEPT_GEOMETRY:
+                _check_kept_geometry(self.mech)
             try:
-                r = self.newton.solve(reduction=reduction)
+                r = self.newton.solve(reduction=reduction, geometry_current=kept)
             except RelaxationError as exc:
+                kept = False  # a retry passes over every spring
                 host.count(exc.newton_iterations, exc.cg_iterations)
                 self.mech.geometry()
                 over = np.nonzero(self.mech.ratio() > 1.0)[0]
@@ -174,6 +197,8 @@ class QuasiStatic:
                          f"{len(over)} springs past threshold break during it")
                 host.fail_springs(over, count=False)
                 continue
+            if take:
+                take()  # what a stalled relaxation's breaks left is not the geometry now
             host.count(r.newton_iterations, r.cg_iterations)
             host.disturbed[:] = False  # all taken into account
             host.notify("relax", result=r, role=role, springs=self.mech.spring_count)
@@ -203,6 +228,9 @@ class QuasiStatic:
         'relax' event with role 'local', its region (``region``, (N,) bool), the springs it
         visits and these measures."""
         mech, st = self.mech, self.mech.state
+        take = getattr(host, "take_kept_geometry", None)
+        if take:
+            take()  # the local solves move nodes: the global relaxations after them pass over all
         free = st.node_fixed() != 7
         seeds = host.disturbed & free
         self.last_local = []
