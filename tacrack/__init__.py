@@ -3,11 +3,12 @@ in Taichi. Entry points: ``python -m tacrack.demo`` (run and render a scene) and
 ``python -m tacrack.bench`` (benchmarks). Library modules never call ``ti.init``.
 
 Importing tacrack sets ``OPENBLAS_NUM_THREADS=1`` where it is not set already (a user's
-own value is kept), so that a numpy imported after it runs OpenBLAS on one thread: after
-each call OpenBLAS's worker threads spin on the cores Taichi's threads run on, and the small
-linear algebra the multigrid rebuilds do (a 48 x 48 eigh) then slowed the PCG kernels that
-followed by up to 2x (docs/benchmarks.md, "OpenBLAS threads"). A numpy imported before
-tacrack keeps its threads."""
+own value is kept), so that a numpy imported after it runs OpenBLAS on one thread. With a
+worker thread per core, the small linear algebra of the multigrid rebuilds (a 48 x 48 eigh,
+batched 6 x 6 products) competed with Taichi's threads for the cores: a loose 32-cube's PCG
+took 0.88x the time on one OpenBLAS thread, its rebuilds 0.71x, the whole run 0.90x, the
+same bytes out (docs/benchmarks.md, "OpenBLAS threads"). A numpy imported before tacrack
+keeps its threads."""
 
 import os as _os
 

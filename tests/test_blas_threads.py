@@ -1,6 +1,6 @@
-"""Importing tacrack puts OpenBLAS on one thread (tacrack/__init__.py): its worker threads spin
-after each call on the cores Taichi's threads need, which slowed the PCG kernels after a
-multigrid rebuild by up to 2x (docs/benchmarks.md, "OpenBLAS threads"). Reference: OpenBLAS's
+"""Importing tacrack puts OpenBLAS on one thread (tacrack/__init__.py): with a worker thread per
+core it competed with Taichi's threads, and a loose 32-cube ran 0.90x as long on one thread
+(docs/benchmarks.md, "OpenBLAS threads"). Reference: OpenBLAS's
 own thread count, read from the loaded library where it is OpenBLAS (numpy's wheels), else the
 environment variable OpenBLAS reads at load time."""
 import os
