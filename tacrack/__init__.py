@@ -8,7 +8,8 @@ worker thread per core, the small linear algebra of the multigrid rebuilds (a 48
 batched 6 x 6 products) competed with Taichi's threads for the cores: a loose 32-cube's PCG
 took 0.88x the time on one OpenBLAS thread, its rebuilds 0.71x, the whole run 0.90x, the
 same bytes out (docs/benchmarks.md, "OpenBLAS threads"). A numpy imported before tacrack
-keeps its threads."""
+keeps its threads; the rebuild runs on one BLAS thread anyway (``tacrack.solvers.blas``: the
+same bits on any machine)."""
 
 import os as _os
 

@@ -59,3 +59,41 @@ def test_numpy_on_its_own_keeps_its_threads():
     assert var == "unset"
     if count != -1:
         assert count > 1
+
+
+def _rebuild_bits(mg, controller, threads: int) -> bytes:
+    with controller.limit(limits=threads, user_api="blas"):
+        mg.setup(0.0)
+    return mg.dev["ainv"].to_numpy().tobytes() + mg.dev["dinv"].to_numpy().tobytes()
+
+
+@pytest.fixture(scope="module")
+def tiny_multigrid():
+    from tacrack.scenes import local_cube, with_changes
+    from tacrack.simulation import Simulation
+    cfg = with_changes(local_cube("tiny"), hours=2.0, frame_every_h=2.0,
+                       **{"solver.preconditioner": "multigrid"})
+    sim = Simulation(cfg)
+    sim.run()
+    mg = sim.stepper.newton.multigrid
+    assert mg.levels[-1].dense and mg.levels[-1].count * 6 >= 100  # a coarsest OpenBLAS splits
+    return mg
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: OpenBLAS runs one thread anyway")
+def test_a_rebuild_gives_the_same_bits_whatever_blas_threads_the_process_has(tiny_multigrid,
+                                                                             monkeypatch):
+    # Reference: the rebuild itself on one BLAS thread. The tiny cube's coarsest level (27
+    # nodes, a 162 x 162 eigh) comes out with other last bits when OpenBLAS runs on two
+    # threads, so the rebuild runs its numpy linear algebra on one (tacrack.solvers.blas)
+    # whatever the process has: a run's cracks do not depend on the machine's cores.
+    from threadpoolctl import ThreadpoolController
+    from tacrack.solvers import blas
+    controller = ThreadpoolController()
+    assert _rebuild_bits(tiny_multigrid, controller, 2) == _rebuild_bits(tiny_multigrid,
+                                                                         controller, 1)
+    # the negative control: without the scoped limit the two differ
+    import contextlib
+    monkeypatch.setattr(blas, "one_thread", contextlib.nullcontext)
+    assert _rebuild_bits(tiny_multigrid, controller, 2) != _rebuild_bits(tiny_multigrid,
+                                                                         controller, 1)

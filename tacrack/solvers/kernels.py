@@ -162,12 +162,21 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
                 spring_ratio[s] = (length / (spring_rest0[s] * spring_ratio_a[s]) / threshold
                                    * spring_breakable[s])
         else:
-            spring_dir[s] = _stored(spring_dir, ti.Vector([0.0, 0.0, 0.0]))
-            spring_tension[s] = 0.0
-            spring_energy[s] = 0.0
-            spring_ha[s] = _stored(spring_ha, 0.0)
-            spring_hb[s] = _stored(spring_hb, 0.0)
-            spring_ratio[s] = 0.0
+            _dead_spring(s, spring_dir, spring_tension, spring_ha, spring_hb, spring_energy,
+                         spring_ratio)
+
+
+@ti.func
+def _dead_spring(s, spring_dir: ti.template(), spring_tension: ti.template(),
+                 spring_ha: ti.template(), spring_hb: ti.template(),
+                 spring_energy: ti.template(), spring_ratio: ti.template()):
+    """The geometry pass's values of a dead spring s: zeros."""
+    spring_dir[s] = _stored(spring_dir, ti.Vector([0.0, 0.0, 0.0]))
+    spring_tension[s] = 0.0
+    spring_energy[s] = 0.0
+    spring_ha[s] = _stored(spring_ha, 0.0)
+    spring_hb[s] = _stored(spring_hb, 0.0)
+    spring_ratio[s] = 0.0
 
 
 @ti.kernel
@@ -176,13 +185,8 @@ def clear_springs(idx: nd, spring_dir: nd, spring_tension: nd, spring_ha: nd, sp
     """The geometry pass's values of a dead spring (``spring_geometry``, its else branch),
     at the springs idx only."""
     for t in idx:
-        s = idx[t]
-        spring_dir[s] = _stored(spring_dir, ti.Vector([0.0, 0.0, 0.0]))
-        spring_tension[s] = 0.0
-        spring_energy[s] = 0.0
-        spring_ha[s] = _stored(spring_ha, 0.0)
-        spring_hb[s] = _stored(spring_hb, 0.0)
-        spring_ratio[s] = 0.0
+        _dead_spring(idx[t], spring_dir, spring_tension, spring_ha, spring_hb, spring_energy,
+                     spring_ratio)
 
 
 @ti.kernel

@@ -62,6 +62,7 @@ import time
 import numpy as np
 import taichi as ti
 
+from tacrack.solvers import blas
 from tacrack.solvers import kernels as K
 from tacrack.solvers import graphs
 
@@ -798,10 +799,11 @@ class Multigrid:
         self.damp = float(damp)
         if self.levels:
             mats = self._assemble_first(damp)
-            for i, lv in enumerate(self.levels):
-                if i > 0:
-                    mats = self._galerkin(self.levels[i - 1], lv, mats, i)
-                self._finish(lv, mats, i)
+            with blas.one_thread():  # the same bits on any machine (tacrack.solvers.blas)
+                for i, lv in enumerate(self.levels):
+                    if i > 0:
+                        mats = self._galerkin(self.levels[i - 1], lv, mats, i)
+                    self._finish(lv, mats, i)
             self.dev["val"].from_numpy(self._val)
             self.dev["dinv"].from_numpy(self._dinv)
             self.dev["prol"].from_numpy(self._prol)

@@ -1,5 +1,5 @@
-"""A cheaper source position for every node Taichi compiles (docs/benchmarks.md, "The fixed
-cost of a process").
+"""A cheaper source position for every node Taichi compiles (docs/benchmarks.md, "The
+rebuilds, the compiles, the kept geometry and OpenBLAS threads").
 
 Taichi 1.7 turns each kernel's Python AST into its IR on every process start, even when the
 offline cache then finds the compiled kernel, and for every AST node it formats a source
