@@ -1,8 +1,8 @@
 """Importing tacrack puts OpenBLAS on one thread (tacrack/__init__.py): with a worker thread per
 core it competed with Taichi's threads, and a loose 32-cube ran 0.90x as long on one thread
-(docs/benchmarks.md, "OpenBLAS threads"). Reference: OpenBLAS's
-own thread count, read from the loaded library where it is OpenBLAS (numpy's wheels), else the
-environment variable OpenBLAS reads at load time."""
+(docs/benchmarks.md, "OpenBLAS threads"). Reference: OpenBLAS's own thread count, asked of the
+loaded library (threadpoolctl) where numpy's BLAS is OpenBLAS, else the environment variable
+OpenBLAS reads at load time."""
 import os
 import subprocess
 import sys
@@ -10,22 +10,14 @@ import sys
 import pytest
 
 _PROBE = r"""
-import os, sys, ctypes
+import os, sys
 if sys.argv[1] == "tacrack first":
     import tacrack
 import numpy
-count = -1
-for line in open("/proc/self/maps"):
-    path = line.split()[-1]
-    if "openblas" in path.lower() and ".so" in path:
-        lib = ctypes.CDLL(path)
-        for name in ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads",
-                     "openblas_get_num_threads64_", "openblas_get_num_threads"):
-            if hasattr(lib, name):
-                count = getattr(lib, name)()
-                break
-        break
-print(os.environ.get("OPENBLAS_NUM_THREADS", "unset"), count)
+import threadpoolctl
+found = [i["num_threads"] for i in threadpoolctl.threadpool_info()
+         if i["internal_api"] == "openblas"]
+print(os.environ.get("OPENBLAS_NUM_THREADS", "unset"), found[0] if found else -1)
 """
 
 

@@ -431,11 +431,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
 @ti.func
 def _free(fixed):
     """1 for each component of a node that is not held, 0 for each held one."""
-    f = ti.Vector([1.0, 1.0, 1.0])
-    for c in ti.static(range(3)):
-        if (fixed >> c) & 1:
-            f[c] = 0.0
-    return f
+    return K._mask(ti.Vector([1.0, 1.0, 1.0]), fixed)
 
 
 @ti.func
