@@ -205,6 +205,13 @@ class SolverConfig:
     are then rounded to f32: a relative force error of about 1e-7, far below the Newton
     tolerance). Off by default: it pays only on lattices far larger than the caches
     (docs/benchmarks.md, 'The PCG the solver runs, and f32 storage')"""
+    tangent_layout: str = "spring"
+    """how the CG's tangent products read the springs' tangent: 'spring', through the
+    adjacency's spring index (each spring's direction and coefficients read twice, once
+    from each end); 'entry', from a copy per adjacency entry (direction, ha, hb in the
+    order the product reads them, remade once after each geometry pass: 5 more numbers per
+    entry in the storage of ``tangent_precision``). The same values, so the same results
+    bit for bit (docs/benchmarks.md, 'The tangent per adjacency entry')"""
 
 
 @dataclass(frozen=True)
@@ -376,6 +383,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "preconditioner": "jacobi | multigrid",
         "multigrid_cycle": "v | additive",
         "tangent_precision": "f64 | f32",
+        "tangent_layout": "spring | entry",
     },
     "geometry": {
         "kind": "box | voxels | cylinder | bowl | brick_with_hole | l_shape | mesh",

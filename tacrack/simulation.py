@@ -77,7 +77,8 @@ class Simulation:
         self.model = build_model(self.lattice, self.config)
         self.state = new_state(self.model)
         self.mech = Mechanics(self.model, self.state,
-                              precision=self.config.solver.tangent_precision)
+                              precision=self.config.solver.tangent_precision,
+                              layout=self.config.solver.tangent_layout)
         self.moisture = (MoistureDrying(self.model, self.state)
                          if self.config.drying.model == "diffusion" else None)
         self._gauge = (GaugeThresholds(self.model, self.state)

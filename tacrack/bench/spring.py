@@ -12,6 +12,8 @@ outer layer dried to 15 h, so ha != 0 and k varies), beside:
 - a STREAM-like triad (numpy and a Taichi kernel, the better is the machine's
   bandwidth B); the iteration's compulsory traffic (every array it touches
   read once, every array it writes written once) over B is the floor;
+- the PCG the solver runs (``kernels.cg_iterations_dev``) in f64 and f32 storage, each with
+  the tangent read per spring and per adjacency entry (``solver.tangent_layout``);
 - a variant tangent kernel (``--variant``): per-CSR-entry coefficients in f32
   (neighbour, direction, ha, hb stored in CSR order, no indirection through
   the spring index), f64 accumulation, and the preconditioner in f32.
@@ -73,12 +75,13 @@ def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
 
 
 # --- the lattice under test ----------------------------------------------------------
-def build_model(n: int, *, seed: int = 0, precision: str = "f64"):
+def build_model(n: int, *, seed: int = 0, precision: str = "f64", layout: str = "spring"):
     """The n^3-cube scene's arrays with realistic tangent data (see module docstring), as
     one flat namespace: the kernel arguments of the model, the state, the mechanics
     workspace and the Newton-PCG scratch, by the names the kernels give them
     (``precision``: ``solver.tangent_precision``, the storage of directions, tangent
-    coefficients and preconditioner blocks)."""
+    coefficients and preconditioner blocks; ``layout``: ``solver.tangent_layout``, what the
+    tangent products read, ``coefs``)."""
     from types import SimpleNamespace
 
     from tacrack.model import build_model as build
@@ -92,7 +95,7 @@ def build_model(n: int, *, seed: int = 0, precision: str = "f64"):
     lat = build_box(cfg.size, cfg.cell_size, density=cfg.clay.density)
     model = build(lat, cfg)
     state = new_state(model)
-    mech = Mechanics(model, state, precision=precision)
+    mech = Mechanics(model, state, precision=precision, layout=layout)
     newton = NewtonPCG(mech, NewtonSettings.from_config(cfg.solver))
     rng = np.random.default_rng(seed)
     x0 = model.x_rest
@@ -114,7 +117,8 @@ def build_model(n: int, *, seed: int = 0, precision: str = "f64"):
         csr_spring=d.csr_spring, spring_dir=mech.spring_dir, spring_ha=mech.spring_ha,
         spring_hb=mech.spring_hb, partial=mech.partial, table_args=mech.table_args,
         precond=newton.precond, cg_u=newton.cg_u, cg_r=newton.cg_r, cg_z=newton.cg_z,
-        cg_p=newton.cg_p, cg_q=newton.cg_q, precision=precision)
+        cg_p=newton.cg_p, cg_q=newton.cg_q, precision=precision, layout=layout,
+        coefs=mech.tangent_coefs())
 
 
 @ti.kernel
@@ -192,8 +196,8 @@ def taichi_iteration(model, rz):
     """One PCG iteration with the production kernels; returns the new r.z."""
     m = model
     pq = K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed, m.node_anchor_k,
-                         m.csr_offset, m.csr_neighbour, m.csr_spring, m.spring_dir, m.spring_ha,
-                         m.spring_hb, m.partial, *m.table_args(), 0.0)
+                         m.csr_offset, m.csr_neighbour, m.csr_spring, *m.coefs, m.partial,
+                         *m.table_args(), 0.0)
     rz_new, _ = _cg_step(float(rz) / float(pq), m.cg_u, m.cg_p, m.cg_r, m.cg_q, m.precond, m.cg_z, m.partial)
     _cg_direction(rz_new / rz, m.cg_z, m.cg_p)
     return rz_new
@@ -203,8 +207,8 @@ def two_launch_iteration(m, rz):
     """One iteration of the host-loop PCG (``NewtonPCG.pcg`` with ``cg_check_every`` 0):
     ``tangent_apply`` then the fused ``cg_update``; returns the new r.z."""
     pq = K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed, m.node_anchor_k,
-                         m.csr_offset, m.csr_neighbour, m.csr_spring, m.spring_dir, m.spring_ha,
-                         m.spring_hb, m.partial, *m.table_args(), 0.0)
+                         m.csr_offset, m.csr_neighbour, m.csr_spring, *m.coefs, m.partial,
+                         *m.table_args(), 0.0)
     return K.cg_update(float(rz) / float(pq), rz, m.cg_u, m.cg_p, m.cg_r, m.cg_q, m.precond,
                        m.cg_z, m.partial)
 
@@ -226,8 +230,11 @@ def iteration_bytes(model) -> dict:
     w = 4 if model.precision == "f32" else 8  # the tangent storage's word
     tangent = (v * n + v * n  # p read, q written
                + v * n + 8 * n + 4 * n + 8 * n  # x, node_mass, node_fixed, node_anchor_k
-               + 4 * (n + 1) + 4 * e + 4 * e  # csr_offset, csr_neighbour, csr_spring
-               + 5 * w * s)  # spring_dir, spring_ha, spring_hb
+               + 4 * (n + 1) + 4 * e)  # csr_offset, csr_neighbour
+    if model.layout == "entry":
+        tangent += 5 * w * e  # the per-entry copy: direction, ha, hb of every entry
+    else:
+        tangent += 4 * e + 5 * w * s  # csr_spring; spring_dir, spring_ha, spring_hb
     step = 2 * v * n + v * n + 2 * v * n + v * n + 9 * w * n + v * n  # u rw, p, r rw, q, P, z w
     direction = v * n + 2 * v * n  # z, p rw
     return {"tangent": tangent, "cg_step": step, "cg_direction": direction,
@@ -329,9 +336,8 @@ def device_seconds_per_iteration(m, r0, min_seconds: float, launches: int = 16) 
         t0 = time.perf_counter()
         for _ in range(launches):
             K.cg_iterations_dev(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed, m.node_anchor_k,
-                                m.csr_offset, m.csr_neighbour, m.csr_spring, m.spring_dir,
-                                m.spring_ha, m.spring_hb, m.cg_u, m.cg_r, m.precond, m.cg_z,
-                                m.partial, scal, *m.table_args(), 0.0)
+                                m.csr_offset, m.csr_neighbour, m.csr_spring, *m.coefs, m.cg_u,
+                                m.cg_r, m.precond, m.cg_z, m.partial, scal, *m.table_args(), 0.0)
         done = scal.to_numpy()[K.CG_ITERS]
         total_t += time.perf_counter() - t0
         total_it += int(done)
@@ -392,8 +398,8 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
     m = model
     t_tan, _ = _timed(lambda v: (K.tangent_apply(m.cg_p, m.cg_q, m.x, m.node_mass, m.node_fixed,
                                                  m.node_anchor_k, m.csr_offset, m.csr_neighbour,
-                                                 m.csr_spring, m.spring_dir, m.spring_ha,
-                                                 m.spring_hb, m.partial, *m.table_args(), 0.0), v)[1],
+                                                 m.csr_spring, *m.coefs, m.partial,
+                                                 *m.table_args(), 0.0), v)[1],
                       rz, 5, min_seconds / 2)
     row["tangent_share"] = t_tan / t_ti
     # the host-loop PCG: tangent_apply + the fused cg_update (2 launches)
@@ -418,15 +424,20 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
     row["f32_bandwidth_fraction"] = b32 / (bandwidth_GBps * 1e9) / t_32
     row["fused_bandwidth_fraction"] = floor / t_f
     # the PCG the solver runs (device scalars, four iterations per launch), f64 and f32
-    # storage, interleaved three times, best of each
-    best = {"f64": math.inf, "f32": math.inf}
+    # storage, each with the tangent read per spring and per adjacency entry
+    # (solver.tangent_layout), interleaved three times, best of each
+    mods = {"f64": model, "f32": m32, "f64_entry": build_model(n, layout="entry"),
+            "f32_entry": build_model(n, precision="f32", layout="entry")}
+    best = dict.fromkeys(mods, math.inf)
     for _ in range(3):
-        for key, mm in (("f64", model), ("f32", m32)):
+        for key, mm in mods.items():
             best[key] = min(best[key], device_seconds_per_iteration(mm, r0, min_seconds / 2))
-    row["device_Msprings_per_s"] = ns / best["f64"] / 1e6
-    row["device_bandwidth_fraction"] = floor / best["f64"]
-    row["device32_Msprings_per_s"] = ns / best["f32"] / 1e6
-    row["device32_bandwidth_fraction"] = b32 / (bandwidth_GBps * 1e9) / best["f32"]
+    for key, tag in (("f64", "device"), ("f32", "device32"), ("f64_entry", "entry"),
+                     ("f32_entry", "entry32")):
+        nb = iteration_bytes(mods[key])["total"]
+        row[f"{tag}_Msprings_per_s"] = ns / best[key] / 1e6
+        row[f"{tag}_bandwidth_fraction"] = nb / (bandwidth_GBps * 1e9) / best[key]
+        row[f"{tag}_bytes_per_spring"] = nb / ns
     if variant:
         var = VariantF32(model)
         rz_v = taichi_start(model, r0)
@@ -451,7 +462,9 @@ COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "fused_Msprings_per
            "fused_bandwidth_fraction", "f32_Msprings_per_s", "f32_bytes_per_spring",
            "f32_floor_Msprings_per_s", "f32_bandwidth_fraction", "f32_agreement_rel",
            "device_Msprings_per_s", "device_bandwidth_fraction", "device32_Msprings_per_s",
-           "device32_bandwidth_fraction"]
+           "device32_bandwidth_fraction", "entry_Msprings_per_s", "entry_bandwidth_fraction",
+           "entry_bytes_per_spring", "entry32_Msprings_per_s", "entry32_bandwidth_fraction",
+           "entry32_bytes_per_spring"]
 
 
 def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
@@ -496,12 +509,17 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
     print()
     print("the PCG the solver runs (kernels.cg_iterations_dev: scalars on the device, "
           f"{K.CG_UNROLL} iterations per launch), best of 3 interleaved")
-    print(f"{'n':>4} {'f64 M/s':>8} {'of floor':>8} {'f32 M/s':>8} {'of floor':>8} {'f32/f64':>7}")
+    print("(per spring: the tangent read through the spring index; per entry: "
+          "solver.tangent_layout = 'entry'; of floor: each layout's own bytes)")
+    print(f"{'n':>4} {'layout':>9} {'f64 M/s':>8} {'of floor':>8} {'B/spring':>8} "
+          f"{'f32 M/s':>8} {'of floor':>8} {'B/spring':>8} {'f32/f64':>7}")
     for r in rows:
-        print(f"{r['n']:>4} {r['device_Msprings_per_s']:>8.1f} "
-              f"{r['device_bandwidth_fraction']:>8.2f} {r['device32_Msprings_per_s']:>8.1f} "
-              f"{r['device32_bandwidth_fraction']:>8.2f} "
-              f"{r['device32_Msprings_per_s'] / r['device_Msprings_per_s']:>7.2f}")
+        for name, a, b in (("spring", "device", "device32"), ("entry", "entry", "entry32")):
+            print(f"{r['n']:>4} {name:>9} {r[a + '_Msprings_per_s']:>8.1f} "
+                  f"{r[a + '_bandwidth_fraction']:>8.2f} {r[a + '_bytes_per_spring']:>8.1f} "
+                  f"{r[b + '_Msprings_per_s']:>8.1f} {r[b + '_bandwidth_fraction']:>8.2f} "
+                  f"{r[b + '_bytes_per_spring']:>8.1f} "
+                  f"{r[b + '_Msprings_per_s'] / r[a + '_Msprings_per_s']:>7.2f}")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         name = "spring_quick.csv" if quick else "spring.csv"

@@ -33,6 +33,14 @@ def _dtype(arr):
     return (t.element_type() if hasattr(t, "element_type") else t,)
 
 
+def _per_entry(arr):
+    """Whether a tangent-coefficient argument is the per-CSR-entry layout (elements of 5:
+    direction, ha, hb; ``Mechanics.entry_tangent``) rather than the springs' directions
+    (elements of 3), read at compile time (``_row``)."""
+    t = arr.get_type().element_type
+    return tuple(t.shape()) == (5,) if hasattr(t, "shape") else False
+
+
 @ti.func
 def _stored(arr: ti.template(), v):
     """v cast to the scalar type of ``arr``, for a store into it: an f32 array
@@ -433,15 +441,26 @@ def _row(i, p: ti.template(), packed: ti.template(), slot, clamp: ti.template(),
          spring_hb: ti.template(), table_z, table_x_max, contact_k, damp):
     """Row i of (K + damp M) p (zero for a fully held node); ``clamp``: of the PSD tangent
     (ha clamped at 0, the block-Jacobi blocks' operator); ``packed``: p is slot ``slot`` of
-    a packed vector array (``_at``)."""
+    a packed vector array (``_at``). ``spring_dir`` is either the springs' directions, with
+    their coefficients in spring_ha and spring_hb, or the tangent per CSR entry (elements of
+    5: direction, ha, hb, the same values copied into the adjacency's order,
+    ``solver.tangent_layout = 'entry'``), read in order with no indirection through
+    csr_spring (spring_ha, spring_hb and csr_spring then unread)."""
     y = ti.Vector([0.0, 0.0, 0.0])
     if node_fixed[i] != 7:
         pi = _at(p, packed, slot, i)
         for e in range(csr_offset[i], csr_offset[i + 1]):
-            s = csr_spring[e]
             dp = pi - _at(p, packed, slot, csr_neighbour[e])
-            d = ti.cast(spring_dir[s], ti.f64)
-            ha, hb = ti.cast(spring_ha[s], ti.f64), ti.cast(spring_hb[s], ti.f64)
+            d = ti.Vector([0.0, 0.0, 0.0])
+            ha, hb = 0.0, 0.0
+            if ti.static(_per_entry(spring_dir)):
+                c = ti.cast(spring_dir[e], ti.f64)
+                d = ti.Vector([c[0], c[1], c[2]])
+                ha, hb = c[3], c[4]
+            else:
+                s = csr_spring[e]
+                d = ti.cast(spring_dir[s], ti.f64)
+                ha, hb = ti.cast(spring_ha[s], ti.f64), ti.cast(spring_hb[s], ti.f64)
             if ti.static(clamp):
                 c = ti.max(ha, 0.0)
                 hb = ha + hb - c
@@ -451,6 +470,17 @@ def _row(i, p: ti.template(), packed: ti.template(), slot, clamp: ti.template(),
         y += (damp * node_mass[i]) * pi
         y = _mask(y, node_fixed[i])
     return y
+
+
+@ti.kernel
+def entry_tangent(csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd, entry: nd):
+    """The tangent per CSR entry (``solver.tangent_layout = 'entry'``): entry[e] = (d, ha,
+    hb) of spring csr_spring[e], in the storage's own dtype (a copy, so ``_row`` gives the
+    same bits from either layout)."""
+    for e in csr_spring:
+        s = csr_spring[e]
+        d = spring_dir[s]
+        entry[e] = ti.Vector([d[0], d[1], d[2], spring_ha[s], spring_hb[s]])
 
 
 @ti.func

@@ -899,7 +899,7 @@ class Multigrid:
                             iterate=iterate, post=post, additive=self.additive)
         return kern, (p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass,
                       mech.node_fixed, mech.anchor_k_eff, md.csr_offset, md.csr_neighbour,
-                      md.csr_spring, mech.spring_dir, mech.spring_ha, mech.spring_hb, self.fw,
+                      md.csr_spring, *mech.tangent_coefs(), self.fw,
                       self.prol0, self.arm0, self.pos0, self.w0, dv["parent0"], dv["meta"],
                       dv["parent"], dv["coff"],
                       dv["children"], dv["ro"], dv["col"], dv["sym"], dv["val"], dv["dinv"],

@@ -33,17 +33,23 @@ def reduction_scratch(n: int) -> ti.Ndarray:
 
 PRECISIONS = {"f64": ti.f64, "f32": ti.f32}
 """``solver.tangent_precision``: the storage of what the tangent product streams"""
+LAYOUTS = ("spring", "entry")
+"""``solver.tangent_layout``: the tangent product's coefficients read per spring (through
+the adjacency's spring index, each spring twice) or copied per CSR entry (read in order)"""
 
 
 class Mechanics:
     """Springs, gravity, supports: geometry, forces, energy and drying on a (model, state)."""
 
-    def __init__(self, model: Model, state: State, *, precision: str = "f64"):
+    def __init__(self, model: Model, state: State, *, precision: str = "f64",
+                 layout: str = "spring"):
         self.model, self.state = model, state
         n, s = model.node_count, model.spring_count
         self.node_count, self.spring_count = n, s
         if precision not in PRECISIONS:
             raise ValueError(f"unknown tangent precision {precision!r} (f64 or f32)")
+        if layout not in LAYOUTS:
+            raise ValueError(f"unknown tangent layout {layout!r} (spring or entry)")
         self.tangent_dtype = PRECISIONS[precision]
         """dtype of the spring directions, tangent coefficients and preconditioner blocks
         (``solver.tangent_precision``); everything else is f64"""
@@ -51,6 +57,11 @@ class Mechanics:
         self.spring_tension = ti.ndarray(ti.f64, shape=s)
         self.spring_ha = ti.ndarray(self.tangent_dtype, shape=s)
         self.spring_hb = ti.ndarray(self.tangent_dtype, shape=s)
+        self.entry_tangent = (ti.Vector.ndarray(5, self.tangent_dtype, shape=2 * s)
+                              if layout == "entry" else None)
+        """``solver.tangent_layout = 'entry'``: the tangent (direction, ha, hb) copied per CSR
+        entry, in the adjacency's order, for the CG's tangent products (``tangent_coefs``)"""
+        self._entries_stale = True
         self.spring_energy = ti.ndarray(ti.f64, shape=s)
         self.spring_ratio = ti.ndarray(ti.f64, shape=s)
         """stretch over the natural length over the threshold (> 1: past it)"""
@@ -139,6 +150,7 @@ class Mechanics:
         solver clamps in place instead (``clamp_tangent``, the same values bit for bit); the
         flag stays as the whole-pass reference the tests hold it to."""
         m, d = self.model.dev, self.state.dev
+        self._entries_stale = True
         graphs.launch(K.spring_geometry, self.x if x is None else x, m.spring_nodes,
                       d["spring_alive"], m.spring_breakable, d["spring_k"], d["spring_rest"],
                       m.spring_rest0, d["spring_ratio_a"], d["spring_threshold"],
@@ -150,9 +162,10 @@ class Mechanics:
         """Set the geometry of dead springs as ``geometry`` would (zeros), at those alone."""
         if len(springs) == 0:
             return
-        idx = ti.ndarray(ti.i32, shape=len(springs))
-        idx.from_numpy(np.asarray(springs, dtype=np.int32))
-        K.clear_springs(idx, self.spring_dir, self.spring_tension, self.spring_ha,
+        self._entries_stale = True
+        # a numpy array straight in (Taichi reads it in place): a Taichi ndarray made per
+        # break cost ~1 ms to allocate and free, 578 times in a 32-cube's run
+        K.clear_springs(np.ascontiguousarray(springs, dtype=np.int32), self.spring_dir, self.spring_tension, self.spring_ha,
                         self.spring_hb, self.spring_energy, self.spring_ratio)
 
     def clamp_tangent(self):
@@ -161,6 +174,7 @@ class Mechanics:
         (``kernels.clamp_tangent``)."""
         d = self.state.dev
         tooth, _, tooth_stiffness, use = self._teeth_args()
+        self._entries_stale = True
         graphs.launch(K.clamp_tangent, d["spring_alive"], d["spring_k"], self.spring_ha,
                       self.spring_hb, tooth, tooth_stiffness, use)
 
@@ -213,6 +227,19 @@ class Mechanics:
     def ratio(self) -> np.ndarray:
         return self.spring_ratio.to_numpy()
 
+    def tangent_coefs(self):
+        """The tangent product's coefficient arguments (``kernels._row``): (directions, ha,
+        hb) per spring, or with ``solver.tangent_layout = 'entry'`` (per-entry tangent, ha,
+        hb), the per-entry copy brought up to date first if a geometry, clamp or clear
+        pass changed the springs' values since."""
+        if self.entry_tangent is None:
+            return self.spring_dir, self.spring_ha, self.spring_hb
+        if self._entries_stale:
+            graphs.launch(K.entry_tangent, self.model.dev.csr_spring, self.spring_dir,
+                          self.spring_ha, self.spring_hb, self.entry_tangent)
+            self._entries_stale = False
+        return self.entry_tangent, self.spring_ha, self.spring_hb
+
     def block_jacobi(self, precond, damp: float):
         """Inverse diagonal 3x3 blocks of K + damp M into ``precond``."""
         m = self.model.dev
@@ -224,17 +251,15 @@ class Mechanics:
         """q = (K + damp M) p; returns p . q."""
         m = self.model.dev
         return K.tangent_apply(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
-                               m.csr_offset, m.csr_neighbour, m.csr_spring, self.spring_dir,
-                               self.spring_ha, self.spring_hb, self.partial, *self.table_args(),
-                               damp)
+                               m.csr_offset, m.csr_neighbour, m.csr_spring,
+                               *self.tangent_coefs(), self.partial, *self.table_args(), damp)
 
     def tangent_apply_dev(self, p, q, damp: float, scal):
         """``tangent_apply`` for the device-scalar PCG: p . q stays on the device (scal)."""
         m = self.model.dev
         K.tangent_apply_dev(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
-                            m.csr_offset, m.csr_neighbour, m.csr_spring, self.spring_dir,
-                            self.spring_ha, self.spring_hb, self.partial, scal,
-                            *self.table_args(), damp)
+                            m.csr_offset, m.csr_neighbour, m.csr_spring, *self.tangent_coefs(),
+                            self.partial, scal, *self.table_args(), damp)
 
     def cg_iterations(self, p, q, u, r, precond, z, damp: float, scal, *, unrolled: bool,
                       count: int = 1):
@@ -245,8 +270,8 @@ class Mechanics:
         m = self.model.dev
         kern = K.cg_iterations_dev if unrolled else K.cg_iteration_dev
         args = (p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
-                m.csr_neighbour, m.csr_spring, self.spring_dir, self.spring_ha, self.spring_hb,
-                u, r, precond, z, self.partial, scal, *self.table_args(), damp)
+                m.csr_neighbour, m.csr_spring, *self.tangent_coefs(), u, r, precond, z,
+                self.partial, scal, *self.table_args(), damp)
         graphs.repeat(kern)(count, *args)
 
     def omega2_bound(self) -> float:

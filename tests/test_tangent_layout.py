@@ -1,0 +1,135 @@
+"""The tangent per adjacency entry (``solver.tangent_layout = 'entry'``): the CG's tangent
+products read each spring's direction and coefficients from a copy made per CSR entry, in
+the order the product reads them, instead of through the adjacency's spring index.
+
+References: the copy is the springs' own values (bit for bit, in either storage), kept up
+to date through the passes that change them (geometry, the in-place clamp, the dead
+springs' clear); the product from it is the per-spring product up to the order of the
+floating-point operations (Taichi compiles with fast math, so LLVM may reassociate the
+sums differently in the two kernels: a bound of a few units of round-off of the terms'
+magnitudes); a whole run breaks the same springs."""
+import numpy as np
+import pytest
+import taichi as ti
+
+from _helpers import dry_all_uniformly, free_config, hold
+from tacrack.config import SceneConfig, SolverConfig
+from tacrack.model import build_model
+from tacrack.physics.lattice import build_box
+from tacrack.scenes import get_scene, with_changes
+from tacrack.simulation import Simulation
+from tacrack.solvers.ops import Mechanics
+from tacrack.solvers.static import relax
+from tacrack.state import new_state
+
+EPS = np.finfo(np.float64).eps
+
+
+def _strained_box(precision: str, layout: str):
+    """A 2 x 2 x 1 cm box at h = 0.25, glued base, every spring dried 15 h and relaxed:
+    tensions of both signs (ha < 0 on compressed springs, so the clamp has work)."""
+    cfg = free_config((2.0, 2.0, 1.0), 0.25, gravity=True)
+    lat = build_box(cfg.size, cfg.cell_size, density=cfg.clay.density)
+    model = build_model(lat, cfg)
+    state = new_state(model)
+    mech = Mechanics(model, state, precision=precision, layout=layout)
+    hold(mech, (model.x_rest[:, 2] < 1e-9).astype(np.int32) * 7)
+    dry_all_uniformly(mech, 15.0)
+    relax(mech, tolerance=1e-6)
+    mech.geometry()
+    return model, mech, lat.spring_nodes
+
+
+def _expected_entries(model, mech):
+    spr = model.dev.csr_spring.to_numpy()
+    return np.concatenate([mech.spring_dir.to_numpy()[spr], mech.spring_ha.to_numpy()[spr, None],
+                           mech.spring_hb.to_numpy()[spr, None]], axis=1)
+
+
+@pytest.mark.parametrize("precision", ["f64", "f32"])
+def test_the_entry_copy_is_the_springs_values_and_follows_every_pass_that_changes_them(precision):
+    model, mech, _ = _strained_box(precision, "entry")
+    entries, _, _ = mech.tangent_coefs()
+    got = entries.to_numpy()
+    assert got.dtype == (np.float32 if precision == "f32" else np.float64)
+    assert got.shape == (2 * model.spring_count, 5)
+    assert np.array_equal(got, _expected_entries(model, mech))
+    # the clamp changes the compressed springs' ha and hb: the copy follows
+    assert (got[:, 3] < 0).any()
+    mech.clamp_tangent()
+    clamped = mech.tangent_coefs()[0].to_numpy()
+    assert np.array_equal(clamped, _expected_entries(model, mech))
+    assert (clamped[:, 3] >= 0).all()
+    # dead springs' entries zeroed by the clear as the geometry pass would
+    dead = np.arange(0, model.spring_count, 7)
+    mech.clear_springs(dead)
+    cleared = mech.tangent_coefs()[0].to_numpy()
+    assert np.array_equal(cleared, _expected_entries(model, mech))
+    on_dead = np.isin(model.dev.csr_spring.to_numpy(), dead)
+    assert on_dead.sum() == 2 * len(dead) and not cleared[on_dead].any()
+    # negative control: a geometry pass at other positions without asking for the
+    # coefficients leaves the copy as it was, so the refresh above is what kept it current
+    x = mech.x.to_numpy()
+    moved = ti.Vector.ndarray(3, ti.f64, shape=len(x))
+    moved.from_numpy(x * 1.01)
+    mech.geometry(moved)
+    assert not np.array_equal(mech.entry_tangent.to_numpy(), _expected_entries(model, mech))
+    assert np.array_equal(mech.tangent_coefs()[0].to_numpy(), _expected_entries(model, mech))
+
+
+@pytest.mark.parametrize("precision", ["f64", "f32"])
+def test_the_product_from_entries_is_the_per_spring_product_to_roundoff(precision):
+    model, by_entry, sn = _strained_box(precision, "entry")
+    by_spring = Mechanics(model, by_entry.state, precision=precision)
+    by_spring.geometry()
+    rng = np.random.default_rng(5)
+    p_np = rng.standard_normal((model.node_count, 3))
+    p = ti.Vector.ndarray(3, ti.f64, shape=model.node_count)
+    p.from_numpy(p_np)
+    q = [ti.Vector.ndarray(3, ti.f64, shape=model.node_count) for _ in range(2)]
+    pq_e = by_entry.tangent_apply(p, q[0], 0.0)
+    pq_s = by_spring.tangent_apply(p, q[1], 0.0)
+    qe, qs = q[0].to_numpy(), q[1].to_numpy()
+    # each node's row is a sum of its springs' terms ha dp + hb d (d . dp) (at most 14 a
+    # node here); any order of those sums and products differs by at most (terms + 3) eps
+    # times the sum of the terms' magnitudes (the standard bound for recursive summation)
+    ha, hb = by_spring.spring_ha.to_numpy(), by_spring.spring_hb.to_numpy()
+    dp = np.linalg.norm(p_np[sn[:, 0]] - p_np[sn[:, 1]], axis=1)
+    mag = (np.abs(ha) + np.abs(hb)) * dp
+    scale = np.zeros(model.node_count)
+    np.add.at(scale, sn[:, 0], mag)
+    np.add.at(scale, sn[:, 1], mag)
+    diff = np.linalg.norm(qe - qs, axis=1)
+    assert np.all(diff <= 17 * EPS * scale + 1e-300)
+    assert abs(pq_e - pq_s) <= 17 * EPS * float(np.abs(p_np).sum(axis=1) @ scale)
+    assert np.abs(qs).max() > 0.0
+
+
+def test_a_run_with_entries_breaks_the_same_springs():
+    """The 12-cube to 16 h with the loose local setting and the additive multigrid (the
+    tangent in every CG iteration, and in the V-cycle's coarse levels' setup only through
+    the per-spring arrays): the same springs break at the same times, and the positions
+    agree to far below the Newton tolerance's displacement."""
+    base = get_scene("cube", "default")
+    runs = {}
+    for layout in ("spring", "entry"):
+        cfg = with_changes(base, cell_size=base.size[0] / 12, hours=16.0,
+                           **{"solver.fracture": "local", "solver.local_radius": 1,
+                              "solver.drying_step_h": 0.25, "solver.preconditioner": "multigrid",
+                              "solver.multigrid_cycle": "additive", "solver.break_reduction": 0.1,
+                              "solver.tangent_layout": layout})
+        sim = Simulation(cfg)
+        sim.run()
+        runs[layout] = sim
+    s, e = runs["spring"], runs["entry"]
+    assert len(s.result.breaks) > 20
+    assert [(b.time_h, sorted(b.springs.tolist())) for b in s.result.breaks] == [
+        (b.time_h, sorted(b.springs.tolist())) for b in e.result.breaks]
+    dx = np.abs(s.state.pull("x") - e.state.pull("x")).max()
+    assert dx < 1e-6 * base.size[0] / 12
+
+
+def test_an_unknown_layout_is_refused():
+    with pytest.raises(ValueError, match="tangent_layout"):
+        SceneConfig(name="t", size=(1.0, 1.0, 1.0), cell_size=0.5,
+                    solver=SolverConfig(tangent_layout="csr")).validate()
