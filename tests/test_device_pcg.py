@@ -54,3 +54,55 @@ def test_the_look_at_the_scalars_reads_the_same_on_every_backend():
     assert [f.cg_iterations for f in ra.frames] == [f.cg_iterations for f in rb.frames]
     assert a.stepper.newton.host_syncs == b.stepper.newton.host_syncs > 0
     assert len(ra.broken_set()) > 0
+
+
+def test_the_first_look_follows_how_the_count_grows_with_the_tolerance():
+    """``newton.first_look``: CG's count grows about linearly with ln(1 / eta), so two solves
+    at different tolerances give the line (reference: the line through them, times
+    ``LOOK_SHARE``); one solve a proportion; none one launch; a count that fell as the
+    tolerance tightened (no line to trust) the last count."""
+    from tacrack.solvers.newton import LOOK_SHARE, first_look, remember_solve
+    assert first_look([], 3.0) == 1
+    assert first_look([(4.0, 16)], 2.0) == int(LOOK_SHARE * 8)
+    # 17 iterations at ln(1/eta) = 4.78, 4 at 0.8: the line predicts 4 again at 0.8
+    hist = remember_solve(remember_solve([], 4.78, 17), 0.8, 4)
+    assert hist == [(0.8, 4), (4.78, 17)]
+    assert first_look(hist, 0.8) == max(1, int(LOOK_SHARE * 4))
+    assert first_look(hist, 4.78) == int(LOOK_SHARE * 17)
+    # a solve at (nearly) the same tolerance replaces the newest, keeps the other one
+    assert remember_solve(hist, 0.82, 5) == [(0.82, 5), (4.78, 17)]
+    assert first_look([(4.0, 6), (1.0, 9)], 4.0) == int(LOOK_SHARE * 6)
+
+
+def test_few_launches_past_the_stop_on_the_cpu(monkeypatch):
+    """A launch after a solve has stopped does nothing but still costs a pass over every
+    loop (~0.4 ms at n = 32, against ~0.06 ms for a look on the CPU backend), so the CPU
+    schedule looks early and then after every launch. The loose 12-cube with the additive
+    cycle (break relaxations at a loose tolerance between drying steps' tight ones) to
+    13 h: launches past the stop at most a twentieth of the iterations; the last-count
+    schedule (every solve first looks after the last solve's count, the negative control)
+    makes at least four times as many; both give the same iterates."""
+    import tacrack.solvers.newton as N
+    from tacrack.scenes import get_scene
+
+    def run(cpu_schedule=True):
+        base = get_scene("cube", "default")
+        cfg = with_changes(base, cell_size=base.size[0] / 12, hours=13.0,
+                           **{"solver.fracture": "local", "solver.local_radius": 1,
+                              "solver.drying_step_h": 0.25, "solver.preconditioner": "multigrid",
+                              "solver.multigrid_cycle": "additive", "solver.break_reduction": 0.1})
+        sim = Simulation(cfg)
+        sim.stepper.newton._cpu = cpu_schedule  # False: doubling gaps (the GPU's schedule)
+        res = sim.run()
+        mg = sim.stepper.newton.multigrid
+        cg = sum(f.cg_iterations for f in res.frames)
+        return sim, cg, mg.launches - mg.solves - cg  # one launch per solve is its start
+
+    sim, cg, past = run()
+    assert sim.stepper.newton._cpu and cg > 500
+    assert past <= cg / 20
+    monkeypatch.setattr(N, "first_look", lambda history, scale, share=1.0: history[0][1] if history else 1)
+    last, cg_last, past_last = run(cpu_schedule=False)
+    assert cg_last == cg and np.array_equal(last.state.pull("x"), sim.state.pull("x"))
+    assert past_last >= 4 * max(past, 1)
+    print(f"\nCG {cg}; launches past the stop: {past} (CPU schedule), {past_last} (last count)")

@@ -43,11 +43,30 @@ def _triad(a: nd, b: nd, c: nd, s: ti.f64):
         a[i] = b[i] + s * c[i]
 
 
+def _threaded_add(a, b, c, threads: int) -> float:
+    """Seconds of ``np.add(b, c, out=a)`` split in ``threads`` contiguous parts, each on a
+    thread of its own (numpy's loops release the GIL, so the parts run at once)."""
+    import threading
+    n = len(a)
+    cuts = [slice(k * n // threads, (k + 1) * n // threads) for k in range(threads)]
+    jobs = [threading.Thread(target=np.add, args=(b[p], c[p]), kwargs={"out": a[p]})
+            for p in cuts]
+    t0 = time.perf_counter()
+    for j in jobs:
+        j.start()
+    for j in jobs:
+        j.join()
+    return time.perf_counter() - t0
+
+
 def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
     """Best-of-``repeats`` bandwidth [GB/s] (STREAM convention: 24 bytes/element,
     write-allocate not counted) of numpy's one-pass ``a = b + c`` (STREAM's Add: numpy
-    has no one-pass triad; a two-pass ``b + s*c`` would move 40 bytes) and of a Taichi
-    triad kernel ``a = b + s c`` over ndarrays."""
+    has no one-pass triad; a two-pass ``b + s*c`` would move 40 bytes) on one thread and
+    split over as many threads as Taichi runs (``threads_GBps``: what the iteration's two
+    threads can draw; one thread alone draws less, so a floor from it would be too low),
+    and of a Taichi triad kernel ``a = b + s c`` over ndarrays (slower here than either:
+    Taichi's loop does not stream at the machine's rate)."""
     b = np.random.default_rng(0).random(n_elems)
     c = np.random.default_rng(1).random(n_elems)
     a = np.empty_like(b)
@@ -56,6 +75,8 @@ def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
         t0 = time.perf_counter()
         np.add(b, c, out=a)
         best_np = min(best_np, time.perf_counter() - t0)
+    threads = max(1, int(getattr(ti.cfg, "cpu_max_num_threads", 1) or 1))
+    best_th = min(_threaded_add(a, b, c, threads) for _ in range(repeats))
     ta, tb, tc = (ti.ndarray(ti.f64, shape=n_elems) for _ in range(3))
     tb.from_numpy(b)
     tc.from_numpy(c)
@@ -70,8 +91,9 @@ def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
     check = float(np.max(np.abs(ta.to_numpy() - (b + 3.0 * c))))
     bytes_ = 24.0 * n_elems
     return {"numpy_GBps": bytes_ / best_np / 1e9, "taichi_GBps": bytes_ / best_ti / 1e9,
-            "best_GBps": max(bytes_ / best_np, bytes_ / best_ti) / 1e9, "taichi_check": check,
-            "elements": n_elems}
+            "threads_GBps": bytes_ / best_th / 1e9, "threads": threads,
+            "best_GBps": max(bytes_ / best_np, bytes_ / best_ti, bytes_ / best_th) / 1e9,
+            "taichi_check": check, "elements": n_elems}
 
 
 # --- the lattice under test ----------------------------------------------------------
@@ -471,6 +493,7 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
         variant: bool = True) -> dict:
     bw = stream_triad(1 << (22 if quick else 25), repeats=3 if quick else 5)
     print(f"STREAM-like: numpy add {bw['numpy_GBps']:.1f} GB/s (1 thread), "
+          f"{bw['threads_GBps']:.1f} GB/s ({bw['threads']} threads), "
           f"Taichi triad {bw['taichi_GBps']:.1f} GB/s (max error {bw['taichi_check']:.1e}); "
           f"bandwidth B = {bw['best_GBps']:.1f} GB/s")
     rows = []
@@ -525,10 +548,12 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
         name = "spring_quick.csv" if quick else "spring.csv"
         with open(out / name, "w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(COLUMNS + ["bandwidth_GBps", "numpy_triad_GBps", "taichi_triad_GBps"])
+            w.writerow(COLUMNS + ["bandwidth_GBps", "numpy_triad_GBps", "taichi_triad_GBps",
+                                  "numpy_threads_GBps"])
             for r in rows:
                 w.writerow([r.get(c, "") for c in COLUMNS]
-                           + [bw["best_GBps"], bw["numpy_GBps"], bw["taichi_GBps"]])
+                           + [bw["best_GBps"], bw["numpy_GBps"], bw["taichi_GBps"],
+                              bw["threads_GBps"]])
         print(f"wrote {out / name}")
     return {"bandwidth": bw, "rows": rows}
 

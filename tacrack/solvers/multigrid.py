@@ -664,7 +664,11 @@ class Multigrid:
         self.launches = 0
         self.solves = 0
         self.last_iterations = 1
-        """the last PCG solve's iterations (where the next one first looks at its scalars)"""
+        """the last PCG solve's iterations"""
+        self.look_history: list[tuple[float, int]] = []
+        """(ln(1 / eta), iterations) of the last solve and of the last one before it at
+        another tolerance: where the next solve first looks at its scalars
+        (``newton.first_look``)"""
         self.growth, self.max_age = float(growth), int(max_age)
         self.age, self.base_rate, self.last_stale, self.rebuilds_stale = 0, None, False, 0
 
