@@ -32,7 +32,8 @@ from tacrack.model import build_model
 from tacrack.physics import fracture, supports
 from tacrack.physics.geometry import build_body
 from tacrack.physics.surface_state import break_springs
-from tacrack.physics.topology import csr_rows, fragment_count, fragments, still_joined, tet_pieces
+from tacrack.physics.topology import (csr_rows, fragment_count, fragments, still_joined, tet_pieces,
+                                      topology)
 from tacrack.recorder import Frame, Recorder, snapshot_dict
 from tacrack.solvers.ops import Mechanics
 from tacrack.solvers.stepper import make_stepper
@@ -284,8 +285,11 @@ class Simulation:
         st, lat, m = self.state, self.lattice, self.model
         if lab is None:  # the pieces' labels (``fragments`` of the alive springs)
             lab = fragments(lat.node_count, lat.spring_nodes, st.spring_alive)
+        # the loose nodes that belong to an intact tet (from the loose nodes' own tets: a
+        # pass over every tet cost ~4 ms a call, 169 calls in a 32-cube's run)
+        near = topology(lat).tets_of_nodes(np.nonzero(loose)[0])
         drawn = np.zeros(lat.node_count, dtype=bool)
-        drawn[lat.tet_nodes[st.tet_intact].ravel()] = True
+        drawn[lat.tet_nodes[near[st.tet_intact[near]]].ravel()] = True
         pieces = np.unique(lab[loose & drawn])
         if not len(pieces):
             return None

@@ -58,51 +58,53 @@ def test_the_look_at_the_scalars_reads_the_same_on_every_backend():
 
 def test_the_first_look_follows_how_the_count_grows_with_the_tolerance():
     """``newton.first_look``: CG's count grows about linearly with ln(1 / eta), so two solves
-    at different tolerances give the line (reference: the line through them, times
-    ``LOOK_SHARE``); one solve a proportion; none one launch; a count that fell as the
-    tolerance tightened (no line to trust) the last count."""
-    from tacrack.solvers.newton import LOOK_SHARE, first_look, remember_solve
+    at different tolerances give the line (reference: the line through them); one solve a
+    proportion; none one launch; a count that fell as the tolerance tightened (no line to
+    trust) the last count."""
+    from tacrack.solvers.newton import first_look, remember_solve
     assert first_look([], 3.0) == 1
-    assert first_look([(4.0, 16)], 2.0) == int(LOOK_SHARE * 8)
-    # 17 iterations at ln(1/eta) = 4.78, 4 at 0.8: the line predicts 4 again at 0.8
+    assert first_look([(4.0, 16)], 2.0) == 8
+    # 17 iterations at ln(1/eta) = 4.78, 4 at 0.8: the line gives 4 at 0.8, 17 at 4.78,
+    # and 10.5 half way
     hist = remember_solve(remember_solve([], 4.78, 17), 0.8, 4)
     assert hist == [(0.8, 4), (4.78, 17)]
-    assert first_look(hist, 0.8) == max(1, int(LOOK_SHARE * 4))
-    assert first_look(hist, 4.78) == int(LOOK_SHARE * 17)
+    assert first_look(hist, 0.8) == 4
+    assert first_look(hist, 4.78) == 17
+    assert first_look(hist, 2.79) == 10
     # a solve at (nearly) the same tolerance replaces the newest, keeps the other one
     assert remember_solve(hist, 0.82, 5) == [(0.82, 5), (4.78, 17)]
-    assert first_look([(4.0, 6), (1.0, 9)], 4.0) == int(LOOK_SHARE * 6)
+    assert first_look([(4.0, 6), (1.0, 9)], 4.0) == 6
 
 
-def test_few_launches_past_the_stop_on_the_cpu(monkeypatch):
-    """A launch after a solve has stopped does nothing but still costs a pass over every
-    loop (~0.4 ms at n = 32, against ~0.06 ms for a look on the CPU backend), so the CPU
-    schedule looks early and then after every launch. The loose 12-cube with the additive
-    cycle (break relaxations at a loose tolerance between drying steps' tight ones) to
-    13 h: launches past the stop at most a twentieth of the iterations; the last-count
-    schedule (every solve first looks after the last solve's count, the negative control)
-    makes at least four times as many; both give the same iterates."""
+def test_few_launches_past_the_stop(monkeypatch):
+    """A launch after a solve has stopped does nothing but still costs its loops (~0.4 ms at
+    n = 32 on the CPU backend), as a look does. The loose 12-cube with the additive cycle
+    (break relaxations at a loose tolerance between drying steps' tight ones: 4 against 17
+    iterations at n = 24) to 13 h: the first look at the count predicted for the solve's
+    tolerance makes fewer than half the launches past the stop of the last-count schedule
+    (every solve first looking after the last one's count: the negative control), in no
+    more looks, with the same iterates."""
     import tacrack.solvers.newton as N
     from tacrack.scenes import get_scene
 
-    def run(cpu_schedule=True):
+    def run():
         base = get_scene("cube", "default")
         cfg = with_changes(base, cell_size=base.size[0] / 12, hours=13.0,
                            **{"solver.fracture": "local", "solver.local_radius": 1,
                               "solver.drying_step_h": 0.25, "solver.preconditioner": "multigrid",
                               "solver.multigrid_cycle": "additive", "solver.break_reduction": 0.1})
         sim = Simulation(cfg)
-        sim.stepper.newton._cpu = cpu_schedule  # False: doubling gaps (the GPU's schedule)
         res = sim.run()
         mg = sim.stepper.newton.multigrid
         cg = sum(f.cg_iterations for f in res.frames)
-        return sim, cg, mg.launches - mg.solves - cg  # one launch per solve is its start
+        # one launch per solve is its start (mg.apply); each solve's first sync is its r.z
+        return sim, cg, mg.launches - mg.solves - cg, sim.stepper.newton.host_syncs - mg.solves
 
-    sim, cg, past = run()
-    assert sim.stepper.newton._cpu and cg > 500
-    assert past <= cg / 20
-    monkeypatch.setattr(N, "first_look", lambda history, scale, share=1.0: history[0][1] if history else 1)
-    last, cg_last, past_last = run(cpu_schedule=False)
+    sim, cg, past, looks = run()
+    assert cg > 500
+    monkeypatch.setattr(N, "first_look", lambda history, scale: history[0][1] if history else 1)
+    last, cg_last, past_last, looks_last = run()
     assert cg_last == cg and np.array_equal(last.state.pull("x"), sim.state.pull("x"))
-    assert past_last >= 4 * max(past, 1)
-    print(f"\nCG {cg}; launches past the stop: {past} (CPU schedule), {past_last} (last count)")
+    assert past < 0.5 * past_last and looks <= looks_last
+    print(f"\nCG {cg}; launches past the stop {past} against {past_last} (last count); "
+          f"looks {looks} against {looks_last}")

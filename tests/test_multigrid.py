@@ -359,8 +359,7 @@ def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch, cycle
     """The tiny cube to 13 h (past the onset: break rounds, the hierarchy reused across them)
     with multigrid: the host loop (cg_check_every = 0) and the device-scalar loop (16) give the
     same positions, breaks and iteration counts bit for bit, the device one with few round
-    trips (at most 3 per Newton step plus one per 16 CG iterations, with the schedule a GPU
-    gets: ``_cpu`` False, its looks doubling their gaps); the run breaks springs
+    trips (at most 3 per Newton step plus one per 16 CG iterations); the run breaks springs
     like block-Jacobi's (the count within a quarter: different iterates pick different first
     breaks); and the hierarchy served many solves (under a tenth as many setups). 2^3 first
     aggregates, so that the tiny cube's cycle has a block-CSR level above the dense one."""
@@ -371,8 +370,6 @@ def test_both_pcg_paths_give_the_same_iterates_through_breaks(monkeypatch, cycle
                            **{"solver.cg_check_every": every, "solver.preconditioner": pc,
                               "solver.multigrid_cycle": cycle})
         sim = Simulation(cfg)
-        if every:
-            sim.stepper.newton._cpu = False  # the looks of a GPU (a copy, doubling gaps)
         runs[pc, every] = (sim, sim.run())
     (h, rh), (d, rd) = runs["multigrid", 0], runs["multigrid", 16]
     assert np.array_equal(h.state.pull("x"), d.state.pull("x"))

@@ -318,17 +318,16 @@ class NewtonPCG:
         self.host_syncs += 1
         if rz <= 0.0:
             return u, 0, False
-        # the first look before the count the last solves predict for this tolerance
-        # (``first_look``: at LOOK_SHARE of it on the CPU backend, where a look is two memory
-        # reads and a launch past the stop still costs ~0.4 ms at n = 32, then after every
-        # launch; at the count itself on a GPU, where a look is a synchronisation, then after
-        # gaps of 1, 2, 4, ... up to check_every); check_every 0: after every launch.
-        # Launches past the stop do nothing, so the schedule never changes the iterates
+        # the first look after the count the last solves predict for this tolerance
+        # (``first_look``), then after gaps of 1, 2, 4, ... up to check_every (0: after
+        # every launch): few looks and few launches past the stop. Both cost about as much
+        # on the CPU backend (~0.4 ms at n = 32: a launch past the stop still runs its
+        # loops, and the launches between two looks run back to back while the thread pool
+        # is awake); on a GPU a look is a synchronisation. Launches past the stop do nothing,
+        # so the schedule never changes the iterates
         every = self.check_every or 1
         scale = math.log(1.0 / max(eta, 1e-300))
-        share = LOOK_SHARE if self._cpu else 1.0  # a GPU's look is a synchronisation
-        look = (max(1, min(first_look(mg.look_history, scale, share), every))
-                if self.check_every else 1)
+        look = max(1, min(first_look(mg.look_history, scale), every)) if self.check_every else 1
         gap = 1
         launched, state, iters = 0, 0.0, None
         while launched < self.settings.max_cg:
@@ -339,7 +338,7 @@ class NewtonPCG:
             state, iters = self._look(scal)
             if state != 0.0:
                 break
-            look, gap = look + gap, (gap if self._cpu else min(2 * gap, every))
+            look, gap = look + gap, min(2 * gap, every)
         mg.last_iterations = iters()
         mg.look_history = remember_solve(mg.look_history, scale, mg.last_iterations)
         return u, mg.last_iterations, bool(state == 3.0)
@@ -354,18 +353,12 @@ def remember_solve(history: list, scale: float, iterations: int) -> list:
     return [(scale, iterations)] + history[1:]
 
 
-LOOK_SHARE = 0.7
-"""a solve first looks at its scalars after this share of the launches its history predicts
-(``first_look``): counts at one tolerance still vary by a third from solve to solve, and on
-the CPU backend a look too early costs ~0.06 ms (two reads, one more launch call), one too
-late a launch that does nothing, ~0.4 ms at n = 32"""
-
-
-def first_look(history: list, scale: float, share: float = LOOK_SHARE) -> int:
-    """Launches before a solve at ln(1 / eta) = ``scale`` first looks at its scalars:
-    ``share`` of the count its history predicts (a look too early costs a look, one too
-    late launches that do nothing; on a GPU a look is a synchronisation and the solver
-    passes 1). CG's iterations grow about linearly with ln(1 / eta) (its
+def first_look(history: list, scale: float) -> int:
+    """Launches before a solve at ln(1 / eta) = ``scale`` first looks at its scalars: the
+    count its history predicts (a look too early costs a look, one too late launches that
+    do nothing; offline on a 32-cube run's 1031 solves, looks plus launches past the stop
+    were 3100 this way, 3036 looking after every launch from the prediction on, 5276 from
+    0.7 of it, 6770 from the last count alone). CG's iterations grow about linearly with ln(1 / eta) (its
     error falls by a factor per iteration, after a start), so two solves at different
     tolerances give the line; one gives a proportion; none, one launch. (Break relaxations,
     loose, alternate with drying steps' tight ones: 4 against 17 iterations at n = 24, so
@@ -381,4 +374,4 @@ def first_look(history: list, scale: float, share: float = LOOK_SHARE) -> int:
             predicted = n1 + slope * (scale - s1)
     elif s1 > 0.0:
         predicted = n1 * scale / s1
-    return max(1, int(math.floor(share * predicted)))
+    return max(1, int(math.floor(predicted)))
