@@ -6,7 +6,8 @@
 # Runs the old code's default cube (local radius 1 then), then today's with radius 1: Jacobi,
 # Jacobi + f32 storage, multigrid, multigrid + f32 storage, the additive multigrid cycle, and
 # that with break rounds relaxed by a tenth (additive_loose: solver.break_reduction = 0.1; and
-# additive_loose_f32 with f32 storage)
+# additive_loose_f32 with f32 storage; additive_loose_f32_entry with the tangent copied per
+# adjacency entry too, solver.tangent_layout = "entry")
 # (ROWS="multigrid additive" picks some of them). Prints wall seconds and the load average
 # after each run. Run it on an otherwise idle machine.
 set -euo pipefail
@@ -26,6 +27,7 @@ scene multigrid ", \"solver.tangent_precision\": \"f32\"" multigrid_f32
 scene multigrid ", \"solver.multigrid_cycle\": \"additive\"" additive
 scene multigrid ", \"solver.multigrid_cycle\": \"additive\", \"solver.break_reduction\": 0.1" additive_loose
 scene multigrid ", \"solver.multigrid_cycle\": \"additive\", \"solver.break_reduction\": 0.1, \"solver.tangent_precision\": \"f32\"" additive_loose_f32
+scene multigrid ", \"solver.multigrid_cycle\": \"additive\", \"solver.break_reduction\": 0.1, \"solver.tangent_precision\": \"f32\", \"solver.tangent_layout\": \"entry\"" additive_loose_f32_entry
 timed() {
     local label=$1; shift
     local t0 t1
@@ -38,7 +40,7 @@ timed() {
 rm -rf "$out/baseline"
 timed baseline env -C "$base" PYTHONPATH="$base" python -m tacrack.demo cube --cells "$cells" \
     --no-render --out "$out/baseline"
-for s in ${ROWS:-jacobi jacobi_f32 multigrid multigrid_f32 additive additive_loose additive_loose_f32}; do
+for s in ${ROWS:-jacobi jacobi_f32 multigrid multigrid_f32 additive additive_loose additive_loose_f32 additive_loose_f32_entry}; do
     timed "$s" env -C "$here" python -m tacrack.demo "$out/$s.json" --cells "$cells" --no-render \
         --out "$out/$s" --overwrite
 done

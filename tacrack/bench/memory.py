@@ -9,7 +9,10 @@ settle plus ``--hours`` of drying, so every array a run allocates exists), which
 A least-squares line over the sizes gives bytes per spring; the largest cube is where the
 line meets the budget (24 GiB of host memory here; 80 GB of GPU memory, device bytes only).
 
-    python -m tacrack.bench memory [--sizes 16 24 32 48] [--hours 0.5]
+    python -m tacrack.bench memory [--sizes 16 24 32 48] [--hours 0.5] [--set KEY=VALUE ...]
+
+``--set`` changes the scene's settings (JSON values, e.g. ``--set solver.tangent_layout='"entry"'``
+or ``--set solver.tangent_layout=entry``: a bare word is taken as a string).
 """
 from __future__ import annotations
 
@@ -26,9 +29,9 @@ import taichi as ti
 ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN, offline_cache=True)
 from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
 from tacrack.simulation import Simulation
-n, hours = int(sys.argv[1]), float(sys.argv[2])
+n, hours, changes = int(sys.argv[1]), float(sys.argv[2]), json.loads(sys.argv[3])
 cfg = with_changes(local_cube("default"), cell_size=CUBE_SIZE_CM / n, hours=hours,
-                   frame_every_h=hours)
+                   frame_every_h=hours, **changes)
 sim = Simulation(cfg)
 sim.run()
 total = 0
@@ -50,10 +53,11 @@ def springs_of(n: int) -> int:
     return 3 * n * (n + 1) * (2 * n + 1)
 
 
-def measure(sizes, hours: float) -> list[dict]:
+def measure(sizes, hours: float, changes: dict | None = None) -> list[dict]:
     rows = []
     for n in sizes:
-        out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(hours)], capture_output=True,
+        out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(hours),
+                              json.dumps(changes or {})], capture_output=True,
                              text=True, check=True).stdout
         rows.append(json.loads(out.strip().splitlines()[-1]))
         print(json.dumps(rows[-1]), flush=True)
@@ -72,8 +76,19 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[16, 24, 32, 48])
     ap.add_argument("--hours", type=float, default=0.5)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a scene setting for every size (JSON value; a bare word is a string)")
     args = ap.parse_args(argv)
-    rows = measure(args.sizes, args.hours)
+    changes = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            ap.error(f"--set wants KEY=VALUE, got {item!r}")
+        try:
+            changes[key] = json.loads(value)
+        except json.JSONDecodeError:
+            changes[key] = value
+    rows = measure(args.sizes, args.hours, changes)
     s = np.array([r["springs"] for r in rows], dtype=float)
     for key, budget, label in (("host_peak_bytes", 24 * 2 ** 30, "24 GiB host"),
                                ("device_bytes", 80e9, "80 GB GPU")):
