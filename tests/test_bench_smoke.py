@@ -109,6 +109,10 @@ def test_memory_bench_counts_the_lattice_springs_and_inverts_its_budget():
     from tacrack.physics.lattice import build_box
     for n in (1, 2, 3, 5):
         assert memory.springs_of(n) == build_box((n, n, n), 1.0, density=1.0).spring_count
+    assert memory.settings(["solver.tangent_layout=entry", "hours=2", 'a.b="c"']) == {
+        "solver.tangent_layout": "entry", "hours": 2, "a.b": "c"}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        memory.settings(["entry"])
     n = memory.largest_cube(100.0, 1e6, 1e9)
     assert 1e6 + 100.0 * memory.springs_of(n) <= 1e9 < 1e6 + 100.0 * memory.springs_of(n + 1)
 

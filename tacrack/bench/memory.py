@@ -64,6 +64,20 @@ def measure(sizes, hours: float, changes: dict | None = None) -> list[dict]:
     return rows
 
 
+def settings(items) -> dict:
+    """``--set KEY=VALUE`` items as scene changes: a JSON value, or a bare word as a string."""
+    changes = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set wants KEY=VALUE, got {item!r}")
+        try:
+            changes[key] = json.loads(value)
+        except json.JSONDecodeError:
+            changes[key] = value
+    return changes
+
+
 def largest_cube(per_spring: float, fixed: float, budget: float) -> int:
     n = 1
     while fixed + per_spring * springs_of(n + 1) <= budget:
@@ -79,15 +93,10 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a scene setting for every size (JSON value; a bare word is a string)")
     args = ap.parse_args(argv)
-    changes = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            ap.error(f"--set wants KEY=VALUE, got {item!r}")
-        try:
-            changes[key] = json.loads(value)
-        except json.JSONDecodeError:
-            changes[key] = value
+    try:
+        changes = settings(args.set)
+    except ValueError as e:
+        ap.error(str(e))
     rows = measure(args.sizes, args.hours, changes)
     s = np.array([r["springs"] for r in rows], dtype=float)
     for key, budget, label in (("host_peak_bytes", 24 * 2 ** 30, "24 GiB host"),
