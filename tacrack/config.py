@@ -210,8 +210,10 @@ class SolverConfig:
     adjacency's spring index (each spring's direction and coefficients read twice, once
     from each end); 'entry', from a copy per adjacency entry (direction, ha, hb in the
     order the product reads them, remade once after each geometry pass: 5 more numbers per
-    entry in the storage of ``tangent_precision``). The same values, so the same results
-    bit for bit (docs/benchmarks.md, 'The tangent per adjacency entry')"""
+    entry in the storage of ``tangent_precision``). The same values; the products differ
+    in their last bits only (Taichi's fast math orders the two kernels' sums differently),
+    and the runs compared broke the same springs (docs/benchmarks.md, 'The tangent per
+    adjacency entry')"""
 
 
 @dataclass(frozen=True)

@@ -475,8 +475,8 @@ def _row(i, p: ti.template(), packed: ti.template(), slot, clamp: ti.template(),
 @ti.kernel
 def entry_tangent(csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd, entry: nd):
     """The tangent per CSR entry (``solver.tangent_layout = 'entry'``): entry[e] = (d, ha,
-    hb) of spring csr_spring[e], in the storage's own dtype (a copy, so ``_row`` gives the
-    same bits from either layout)."""
+    hb) of spring csr_spring[e], in the storage's own dtype (a copy: ``_row`` computes the
+    same terms from either layout, up to the order fast math gives their sums)."""
     for e in csr_spring:
         s = csr_spring[e]
         d = spring_dir[s]

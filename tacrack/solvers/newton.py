@@ -358,11 +358,11 @@ def first_look(history: list, scale: float) -> int:
     count its history predicts (a look too early costs a look, one too late launches that
     do nothing; offline on a 32-cube run's 1031 solves, looks plus launches past the stop
     were 3100 this way, 3036 looking after every launch from the prediction on, 5276 from
-    0.7 of it, 6770 from the last count alone). CG's iterations grow about linearly with ln(1 / eta) (its
-    error falls by a factor per iteration, after a start), so two solves at different
-    tolerances give the line; one gives a proportion; none, one launch. (Break relaxations,
-    loose, alternate with drying steps' tight ones: 4 against 17 iterations at n = 24, so
-    the last count alone overshot by 13 launches after every tight solve.)"""
+    0.7 of it, 6770 from the last count alone). CG's iterations grow about linearly with
+    ln(1 / eta) (its error falls by a factor per iteration, after a start), so two solves at
+    different tolerances give the line; one gives a proportion; none, one launch. (Break
+    relaxations, loose, alternate with drying steps' tight ones: 4 against 17 iterations at
+    n = 24, so the last count alone overshot by 13 launches after every tight solve.)"""
     if not history:
         return 1
     s1, n1 = history[0]

@@ -165,8 +165,9 @@ class Mechanics:
         self._entries_stale = True
         # a numpy array straight in (Taichi reads it in place): a Taichi ndarray made per
         # break cost ~1 ms to allocate and free, 578 times in a 32-cube's run
-        K.clear_springs(np.ascontiguousarray(springs, dtype=np.int32), self.spring_dir, self.spring_tension, self.spring_ha,
-                        self.spring_hb, self.spring_energy, self.spring_ratio)
+        K.clear_springs(np.ascontiguousarray(springs, dtype=np.int32), self.spring_dir,
+                        self.spring_tension, self.spring_ha, self.spring_hb, self.spring_energy,
+                        self.spring_ratio)
 
     def clamp_tangent(self):
         """The PSD tangent (``geometry(clamp=True)``) from the exact one the last ``geometry``
