@@ -97,13 +97,13 @@ def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
 
 
 # --- the lattice under test ----------------------------------------------------------
-def build_model(n: int, *, seed: int = 0, precision: str = "f64", layout: str = "spring"):
+def build_model(n: int, *, seed: int = 0, precision: str = "f64"):
     """The n^3-cube scene's arrays with realistic tangent data (see module docstring), as
     one flat namespace: the kernel arguments of the model, the state, the mechanics
     workspace and the Newton-PCG scratch, by the names the kernels give them
     (``precision``: ``solver.tangent_precision``, the storage of directions, tangent
-    coefficients and preconditioner blocks; ``layout``: ``solver.tangent_layout``, what the
-    tangent products read, ``coefs``)."""
+    coefficients and preconditioner blocks; ``coefs``: what the tangent products read, per
+    spring; ``entry_layout`` gives the per-entry form)."""
     from types import SimpleNamespace
 
     from tacrack.model import build_model as build
@@ -117,7 +117,7 @@ def build_model(n: int, *, seed: int = 0, precision: str = "f64", layout: str = 
     lat = build_box(cfg.size, cfg.cell_size, density=cfg.clay.density)
     model = build(lat, cfg)
     state = new_state(model)
-    mech = Mechanics(model, state, precision=precision, layout=layout)
+    mech = Mechanics(model, state, precision=precision)
     newton = NewtonPCG(mech, NewtonSettings.from_config(cfg.solver))
     rng = np.random.default_rng(seed)
     x0 = model.x_rest
@@ -139,8 +139,19 @@ def build_model(n: int, *, seed: int = 0, precision: str = "f64", layout: str = 
         csr_spring=d.csr_spring, spring_dir=mech.spring_dir, spring_ha=mech.spring_ha,
         spring_hb=mech.spring_hb, partial=mech.partial, table_args=mech.table_args,
         precond=newton.precond, cg_u=newton.cg_u, cg_r=newton.cg_r, cg_z=newton.cg_z,
-        cg_p=newton.cg_p, cg_q=newton.cg_q, precision=precision, layout=layout,
+        cg_p=newton.cg_p, cg_q=newton.cg_q, precision=precision, layout="spring",
         coefs=mech.tangent_coefs())
+
+
+def entry_layout(m):
+    """``build_model``'s namespace with the tangent copied per adjacency entry
+    (``solver.tangent_layout = 'entry'``, ``kernels.entry_tangent``) for the tangent
+    products; everything else shared with ``m``."""
+    from types import SimpleNamespace
+    entry = ti.Vector.ndarray(5, m.spring_dir.dtype, shape=m.csr_spring.shape[0])
+    K.entry_tangent(m.csr_spring, m.spring_dir, m.spring_ha, m.spring_hb, entry)
+    return SimpleNamespace(**{**vars(m), "layout": "entry",
+                              "coefs": (entry, m.spring_ha, m.spring_hb)})
 
 
 @ti.kernel
@@ -448,8 +459,8 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
     # the PCG the solver runs (device scalars, four iterations per launch), f64 and f32
     # storage, each with the tangent read per spring and per adjacency entry
     # (solver.tangent_layout), interleaved three times, best of each
-    mods = {"f64": model, "f32": m32, "f64_entry": build_model(n, layout="entry"),
-            "f32_entry": build_model(n, precision="f32", layout="entry")}
+    mods = {"f64": model, "f32": m32, "f64_entry": entry_layout(model),
+            "f32_entry": entry_layout(m32)}
     best = dict.fromkeys(mods, math.inf)
     for _ in range(3):
         for key, mm in mods.items():

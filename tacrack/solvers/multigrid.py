@@ -663,8 +663,6 @@ class Multigrid:
         self.setup_seconds = 0.0
         self.launches = 0
         self.solves = 0
-        self.last_iterations = 1
-        """the last PCG solve's iterations"""
         self.look_history: list[tuple[float, int]] = []
         """(ln(1 / eta), iterations) of the last solve and of the last one before it at
         another tolerance: where the next solve first looks at its scalars

@@ -339,9 +339,9 @@ class NewtonPCG:
             if state != 0.0:
                 break
             look, gap = look + gap, min(2 * gap, every)
-        mg.last_iterations = iters()
-        mg.look_history = remember_solve(mg.look_history, scale, mg.last_iterations)
-        return u, mg.last_iterations, bool(state == 3.0)
+        count = iters()
+        mg.look_history = remember_solve(mg.look_history, scale, count)
+        return u, count, bool(state == 3.0)
 
 
 def remember_solve(history: list, scale: float, iterations: int) -> list:
