@@ -96,6 +96,12 @@ class DryingConfig:
     gauge_length: float = 0.4
     """[cm] the gauge of threshold_scaling = 'gauge' (default: the paper's cell, where the
     gauge is the spring itself)"""
+    skin_depth: float = 0.0
+    """[cm] surface model: 0 (the paper), only the springs of exposed faces dry, so the dried
+    skin is one cell thick at any h; > 0, every spring within this depth of an exposed drying
+    face (outer surface or crack wall) dries on the surface's clock, by the share of it that
+    lies in the skin, so the skin has a physical thickness (tacrack.physics.skin;
+    docs/fracture.md, "A skin of a physical depth")"""
     softening_teeth: int = 4
     """teeth of the cohesive spring's saw-tooth (threshold_scaling = 'cohesive'): each time
     a spring passes its tooth's strain it keeps a smaller stiffness; past the last it breaks
@@ -355,6 +361,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "threshold_scaling": "fixed | energy | gauge | cohesive",
         "gauge_length": "float (0, 1e4]",
         "softening_teeth": "int [1, 64]",
+        "skin_depth": "float [0, 1e4]",
     },
     "moisture": {
         "diffusivity_wet": "float (0, 1]",
@@ -737,6 +744,9 @@ CROSS_RULES = (
     (lambda c: c.moisture.residual_moisture < c.moisture.critical_moisture,
      lambda c: f"moisture.residual_moisture ({c.moisture.residual_moisture:g}) must be below "
                f"moisture.critical_moisture ({c.moisture.critical_moisture:g})"),
+    (lambda c: c.drying.skin_depth == 0 or c.drying.model == "surface",
+     lambda c: f"drying.skin_depth ({c.drying.skin_depth:g}) belongs to drying.model = 'surface'; "
+               "the diffusion model dries every spring by its moisture"),
     (lambda c: not (c.solver.local_relax and c.solver.break_reduction is not None),
      lambda c: "solver.break_reduction and solver.local_relax are two ways of relaxing break "
                "rounds; set one of them"),

@@ -1,6 +1,6 @@
 """Drying parts the loop switches on by the scene: the moisture field of
-``drying.model = 'diffusion'`` and the gauge thresholds of
-``drying.threshold_scaling = 'gauge'``. Each keeps its per-run values in the State
+``drying.model = 'diffusion'``, the dried skin of ``drying.skin_depth`` and the gauge
+thresholds of ``drying.threshold_scaling = 'gauge'``. Each keeps its per-run values in the State
 (``node_moisture``; ``spring_gauge_a/b/rest``) and owns only its constant lookups and
 solver scratch.
 """
@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from tacrack.physics import fracture
+from tacrack.physics import fracture, skin
 from tacrack.physics.moisture import (MoistureField, MoistureParams, narrow_crack_factor,
                                      surface_distance)
+from tacrack.physics.topology import csr_rows
 from tacrack.state import Field
 
 
@@ -82,6 +83,75 @@ class MoistureDrying(MoistureField):
         """Volume-weighted mean moisture."""
         w = self.state.pull("node_moisture")
         return float(np.dot(self.node_volume, w) / self.node_volume.sum())
+
+
+class SkinDrying:
+    """The dried skin of ``drying.skin_depth`` > 0 (surface model; tacrack.physics.skin).
+    State: each node's depth below the exposed drying faces (``node_skin_depth``), each
+    spring's weight in the skin from its first exposure (``spring_skin``, dried on the clock
+    ``spring_exposed_time``) and the weight of a later exposure that raised it
+    (``spring_skin2`` on ``spring_exposed_time2``: a crack wall opening beside clay that was
+    already drying). A spring dries by whichever of the two is drier; a third exposure
+    replaces the second (its clock's dryness so far is kept, since A never rises). Weights
+    never fall (the skin, once dried, stays)."""
+
+    def __init__(self, model, state):
+        lat = model.lattice
+        self.model, self.state, self.lattice = model, state, lat
+        self.skin_depth = float(model.config.drying.skin_depth)
+        self.h = float(lat.cell_size)
+        self.limit = skin.depth_limit(self.skin_depth, self.h)
+        self.hops = int(np.ceil(self.limit / self.h)) + 1
+        """lattice edges within which a change can move a depth below the limit (every
+        spring is at least h long)"""
+        state.add_field("node_skin_depth", Field("node", "f8", "none",
+                                                 doc="depth below the exposed drying faces [cm]"))
+        for name, doc in (("spring_skin", "weight in the dried skin (first exposure)"),
+                          ("spring_skin2", "weight in the skin of a later exposure"),
+                          ("spring_exposed_time2", "drying hour of the later exposure")):
+            state.add_field(name, Field("spring", "f8", "host", doc=doc))
+        depth = skin.node_depths(lat.spring_nodes, lat.spring_rest_length, state.spring_alive,
+                                 self._sources(), self.limit)
+        state.set("node_skin_depth", depth)
+        state.set("spring_skin", skin.skin_weights(depth, lat.spring_nodes, state.spring_surface,
+                                                   self.h, self.skin_depth))
+        state.sync()
+
+    def _sources(self) -> np.ndarray:
+        """(N,) bool: nodes of the exposed faces that dry."""
+        st, lat = self.state, self.lattice
+        src = np.zeros(lat.node_count, dtype=bool)
+        faces = (st.face_intact_tets == 1) & self.model.face_dries
+        src[lat.face_nodes[faces].ravel()] = True
+        return src
+
+    def expose(self, dead: np.ndarray, new_surface: np.ndarray, t: float) -> np.ndarray:
+        """After breaks (``dead``: the springs broken or released, ``new_surface``: the
+        springs just exposed) recompute the depths near them and raise the weights they
+        raise, starting those springs' clocks at ``t``; returns the springs raised."""
+        st, lat = self.state, self.lattice
+        seeds = lat.spring_nodes[np.concatenate([dead, new_surface]).astype(np.int64)].ravel()
+        if len(seeds) == 0:
+            return np.zeros(0, dtype=np.int64)
+        off, nbr, spr = self.model.csr
+        region = skin.hop_region(off, nbr, seeds, self.hops)
+        depth = skin.node_depths(lat.spring_nodes, lat.spring_rest_length, st.spring_alive,
+                                 self._sources(), self.limit, st.node_skin_depth, region)
+        st.node_skin_depth[...] = depth
+        near = np.unique(csr_rows(off, spr, np.nonzero(region)[0]))
+        near = near[st.spring_alive[near]]
+        f = skin.skin_weights(depth, lat.spring_nodes[near], st.spring_surface[near], self.h,
+                              self.skin_depth)
+        f1, f2 = st.spring_skin[near], st.spring_skin2[near]
+        up = f > np.maximum(f1, f2) + 1e-12
+        first, later = near[up & (f1 == 0.0)], near[up & (f1 > 0.0)]
+        st.spring_skin[first] = f[up & (f1 == 0.0)]
+        st.spring_exposed_time[first] = t
+        st.spring_skin2[later] = f[up & (f1 > 0.0)]
+        st.spring_exposed_time2[later] = t
+        st.changed("spring_skin", "spring_exposed_time", index=first)
+        st.changed("spring_skin2", "spring_exposed_time2", index=later)
+        return near[up]
 
 
 class GaugeThresholds:

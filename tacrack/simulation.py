@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tacrack.config import SceneConfig
-from tacrack.drying import GaugeThresholds, MoistureDrying, SofteningTeeth
+from tacrack.drying import GaugeThresholds, MoistureDrying, SkinDrying, SofteningTeeth
 from tacrack.model import build_model
 from tacrack.physics import fracture, supports
 from tacrack.physics.geometry import build_body
@@ -82,6 +82,8 @@ class Simulation:
                               layout=self.config.solver.tangent_layout)
         self.moisture = (MoistureDrying(self.model, self.state)
                          if self.config.drying.model == "diffusion" else None)
+        self._skin = (SkinDrying(self.model, self.state)
+                      if self.config.drying.skin_depth > 0 else None)
         self._gauge = (GaugeThresholds(self.model, self.state)
                        if self.config.drying.threshold_scaling == "gauge" else None)
         self._teeth = (SofteningTeeth(self.model, self.state)
@@ -210,7 +212,11 @@ class Simulation:
         st = self.state
         springs = np.asarray(springs, dtype=np.int64)
         new_surface, released = break_springs(self.lattice, st, self.model.face_dries, springs)
-        st.spring_exposed_time[new_surface] = self.t if self.config.drying.crack_clock == "own" else 0.0
+        clock = self.t if self.config.drying.crack_clock == "own" else 0.0
+        if self._skin is None:
+            st.spring_exposed_time[new_surface] = clock
+        else:  # the skin's clocks start where the new walls raise a weight (SkinDrying)
+            self._skin.expose(np.concatenate([springs, released]), new_surface, clock)
         st.spring_broken[springs] = True
         self.disturbed[self.lattice.spring_nodes[springs].ravel()] = True
         dead = np.concatenate([springs, released])

@@ -340,6 +340,10 @@ RESUME_CASES = [
     ("cohesive springs", with_changes(TINY, size=(2.0, 2.0, 2.0), cell_size=0.25, hours=16.0,
                                       **{"drying.threshold_scaling": "cohesive"}), 13.0),
     ("dynamic", with_changes(TINY, hours=2.0, **{"solver.method": "dynamic"}), 1.0),
+    # a skin of 0.4 cm at h = 0.25 (state: node_skin_depth, spring_skin, spring_skin2, the
+    # second clock); 50 breaks by 16 h, the first at 10.5 h
+    ("skin depth", with_changes(TINY, size=(2.0, 2.0, 2.0), cell_size=0.25, hours=16.0,
+                                **{"drying.skin_depth": 0.4}), 12.0),
 ]
 
 

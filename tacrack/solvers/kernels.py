@@ -85,7 +85,8 @@ def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
                 t_limit: ti.f64, k_base: ti.f64, k_slope: ti.f64, k_offset: ti.f64,
                 c_scale: ti.f64, c_width: ti.f64, c_offset: ti.f64, c_gain: ti.f64,
                 h_scale: ti.f64, incremental: ti.i32, moisture: nd, use_moisture: ti.i32,
-                a_wet: ti.f64, curve: ti.i32):
+                a_wet: ti.f64, curve: ti.i32, skin: nd, skin2: nd, exposed_time2: nd,
+                use_skin: ti.i32):
     """Drying update of every spring at drying hour ``t_now`` (MODEL.md section 4).
 
     The surface model (``use_moisture`` = 0): surface springs take A from their own
@@ -104,6 +105,21 @@ def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
             if use_moisture != 0:
                 w = 0.5 * (moisture[spring_nodes[s, 0]] + moisture[spring_nodes[s, 1]])
                 a_new = _moisture_shrink_ratio(w, a_wet, limit, curve, a3, a2, a1, t_limit)
+            elif use_skin != 0:
+                if skin[s] >= 1.0:  # (A itself, not 1 - (1 - A): the paper's bits at S = h / 2)
+                    a_new = _shrink_ratio(t_now - spring_exposed_time[s], a3, a2, a1, limit,
+                                          t_limit)
+                elif skin[s] > 0.0:
+                    dry = 1.0 - _shrink_ratio(t_now - spring_exposed_time[s], a3, a2, a1, limit,
+                                              t_limit)
+                    a_new = 1.0 - skin[s] * dry
+                if skin2[s] >= 1.0:
+                    a_new = ti.min(a_new, _shrink_ratio(t_now - exposed_time2[s], a3, a2, a1,
+                                                        limit, t_limit))
+                elif skin2[s] > 0.0:
+                    dry2 = 1.0 - _shrink_ratio(t_now - exposed_time2[s], a3, a2, a1, limit,
+                                               t_limit)
+                    a_new = ti.min(a_new, 1.0 - skin2[s] * dry2)
             elif spring_surface[s] != 0:
                 a_new = _shrink_ratio(t_now - spring_exposed_time[s], a3, a2, a1, limit, t_limit)
             a_new = ti.min(a_new, a_old)  # A never rises again

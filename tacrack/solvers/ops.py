@@ -130,7 +130,8 @@ class Mechanics:
                       t_now, a3, a2, a1, clay.shrink_limit, self.model.t_limit, clay.stiffness_base,
                       clay.stiffness_slope, clay.stiffness_offset, clay.elongation_scale,
                       clay.elongation_width, clay.elongation_offset, self.model.threshold_gain,
-                      self.model.h_scale, int(incremental), *self._moisture_args())
+                      self.model.h_scale, int(incremental), *self._moisture_args(),
+                      *self._skin_args())
 
     def _moisture_args(self):
         """(node moisture, use it, A of wet clay, the shrinkage curve: 0 linear, 1 the
@@ -142,6 +143,16 @@ class Mechanics:
         if self._no_moisture is None:
             self._no_moisture = ti.ndarray(ti.f64, shape=1)
         return self._no_moisture, 0, 1.0, 0
+
+    def _skin_args(self):
+        """(weight, later weight, its clock, use them) of drying.skin_depth > 0 for the
+        drying kernel (``drying.SkinDrying``)."""
+        d = self.state.dev
+        if "spring_skin" in d:
+            return d["spring_skin"], d["spring_skin2"], d["spring_exposed_time2"], 1
+        if self._no_moisture is None:
+            self._no_moisture = ti.ndarray(ti.f64, shape=1)
+        return self._no_moisture, self._no_moisture, self._no_moisture, 0
 
     # --- mechanics --------------------------------------------------------------------
     def geometry(self, x=None, *, clamp: bool = False):
