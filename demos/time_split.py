@@ -38,6 +38,7 @@ def _clock(owner, name: str, label: str):
 
 
 def main(argv: list[str]) -> int:
+    import tacrack.drying as drying
     import tacrack.recorder as recorder
     import tacrack.simulation as simulation
     import tacrack.solvers.multigrid as multigrid
@@ -47,6 +48,7 @@ def main(argv: list[str]) -> int:
 
     for name in ("record", "break_round", "break_springs", "_drop"):
         _clock(simulation.Simulation, name, name)
+    _clock(drying.SkinDrying, "expose", "skin.expose")
     _clock(recorder.Recorder, "write", "recorder.write")
     _clock(newton.NewtonPCG, "solve", "newton.solve")
     _clock(newton.NewtonPCG, "pcg", "newton.pcg")

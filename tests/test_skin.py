@@ -129,3 +129,12 @@ def test_skin_depth_is_refused_with_the_diffusion_model_and_below_zero():
         with_changes(TINY, **{"drying.skin_depth": 0.2, "drying.model": "diffusion"}).validate()
     with pytest.raises(ConfigError, match="skin_depth"):
         with_changes(TINY, **{"drying.skin_depth": -0.1}).validate()
+
+
+def test_the_skin_scene_file():
+    """demos/cube_skin.json: the default cube with a 0.2 cm skin and the gauge threshold."""
+    from pathlib import Path
+    from tacrack import api
+    cfg = api.load_scene(Path(__file__).parent.parent / "demos" / "cube_skin.json").validate()
+    assert cfg.drying.skin_depth == 0.2 and cfg.drying.threshold_scaling == "gauge"
+    assert cfg.drying.model == "surface" and cfg.cell_size == get_scene("cube").cell_size
