@@ -101,7 +101,7 @@ class DryingConfig:
     skin is one cell thick at any h; > 0, every spring within this depth of an exposed drying
     face (outer surface or crack wall) dries on the surface's clock, by the share of it that
     lies in the skin, so the skin has a physical thickness (tacrack.physics.skin;
-    docs/fracture.md, "A skin of a physical depth")"""
+    docs/fracture.md, "The cube with a skin of a physical depth")"""
     softening_teeth: int = 4
     """teeth of the cohesive spring's saw-tooth (threshold_scaling = 'cohesive'): each time
     a spring passes its tooth's strain it keeps a smaller stiffness; past the last it breaks

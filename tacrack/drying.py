@@ -1,7 +1,8 @@
 """Drying parts the loop switches on by the scene: the moisture field of
 ``drying.model = 'diffusion'``, the dried skin of ``drying.skin_depth`` and the gauge
 thresholds of ``drying.threshold_scaling = 'gauge'``. Each keeps its per-run values in the State
-(``node_moisture``; ``spring_gauge_a/b/rest``) and owns only its constant lookups and
+(``node_moisture``; ``node_skin_depth``, ``spring_skin``, ``spring_skin2``,
+``spring_exposed_time2``; ``spring_gauge_a/b/rest``) and owns only its constant lookups and
 solver scratch.
 """
 from __future__ import annotations
@@ -93,7 +94,10 @@ class SkinDrying:
     (``spring_skin2`` on ``spring_exposed_time2``: a crack wall opening beside clay that was
     already drying). A spring dries by whichever of the two is drier; a third exposure
     replaces the second (its clock's dryness so far is kept, since A never rises). Weights
-    never fall (the skin, once dried, stays)."""
+    never fall (the skin, once dried, stays). The depths are recomputed only in the region
+    a break can change (``hops`` lattice edges around the dead and newly exposed springs'
+    nodes), which holds every node whose distance below the limit a new wall or a lost path
+    moves (tests/test_skin.py checks it against a recomputation from scratch)."""
 
     def __init__(self, model, state):
         lat = model.lattice

@@ -24,8 +24,9 @@ from tacrack.physics.topology import csr_rows
 
 
 def depth_limit(skin_depth: float, h: float) -> float:
-    """The depth past which a node cannot matter to a weight: a spring of weight > 0 has
-    d_mid < S + h / 2, and its nodes' depths differ by at most its length (<= h sqrt 2)."""
+    """The depth past which a node cannot matter to a weight: a spring of weight > 0 has its
+    deeper node above S + h / 2 (``skin_weights``); the margin to S + 2 h keeps the nodes
+    next to those exact as well."""
     return skin_depth + 2.0 * h
 
 
