@@ -122,7 +122,8 @@ class SkinDrying:
         state.sync()
 
     def _sources(self) -> np.ndarray:
-        """(N,) bool: nodes of the exposed faces that dry."""
+        """(N,) bool: nodes of the exposed faces that dry (a pass over every face: cheaper,
+        measured, than gathering the faces of a break's region)."""
         st, lat = self.state, self.lattice
         src = np.zeros(lat.node_count, dtype=bool)
         faces = (st.face_intact_tets == 1) & self.model.face_dries
@@ -139,22 +140,23 @@ class SkinDrying:
             return np.zeros(0, dtype=np.int64)
         off, nbr, spr = self.model.csr
         region = skin.hop_region(off, nbr, seeds, self.hops)
+        touching = np.unique(csr_rows(off, spr, np.nonzero(region)[0]))
         depth = skin.node_depths(lat.spring_nodes, lat.spring_rest_length, st.spring_alive,
-                                 self._sources(), self.limit, st.node_skin_depth, region)
+                                 self._sources(), self.limit, st.node_skin_depth, region,
+                                 touching)
         st.node_skin_depth[...] = depth
-        near = np.unique(csr_rows(off, spr, np.nonzero(region)[0]))
-        near = near[st.spring_alive[near]]
+        near = touching[st.spring_alive[touching]]
         f = skin.skin_weights(depth, lat.spring_nodes[near], st.spring_surface[near], self.h,
                               self.skin_depth)
         f1, f2 = st.spring_skin[near], st.spring_skin2[near]
         up = f > np.maximum(f1, f2) + 1e-12
-        first, later = near[up & (f1 == 0.0)], near[up & (f1 > 0.0)]
-        st.spring_skin[first] = f[up & (f1 == 0.0)]
-        st.spring_exposed_time[first] = t
-        st.spring_skin2[later] = f[up & (f1 > 0.0)]
-        st.spring_exposed_time2[later] = t
-        st.changed("spring_skin", "spring_exposed_time", index=first)
-        st.changed("spring_skin2", "spring_exposed_time2", index=later)
+        first, later = up & (f1 == 0.0), up & (f1 > 0.0)
+        st.spring_skin[near[first]] = f[first]
+        st.spring_exposed_time[near[first]] = t
+        st.spring_skin2[near[later]] = f[later]
+        st.spring_exposed_time2[near[later]] = t
+        st.changed("spring_skin", "spring_exposed_time", index=near[first])
+        st.changed("spring_skin2", "spring_exposed_time2", index=near[later])
         return near[up]
 
 

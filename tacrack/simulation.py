@@ -212,14 +212,14 @@ class Simulation:
         st = self.state
         springs = np.asarray(springs, dtype=np.int64)
         new_surface, released = break_springs(self.lattice, st, self.model.face_dries, springs)
+        dead = np.concatenate([springs, released])
         clock = self.t if self.config.drying.crack_clock == "own" else 0.0
         if self._skin is None:
             st.spring_exposed_time[new_surface] = clock
         else:  # the skin's clocks start where the new walls raise a weight (SkinDrying)
-            self._skin.expose(np.concatenate([springs, released]), new_surface, clock)
+            self._skin.expose(dead, new_surface, clock)
         st.spring_broken[springs] = True
         self.disturbed[self.lattice.spring_nodes[springs].ravel()] = True
-        dead = np.concatenate([springs, released])
         st.changed("spring_alive", index=dead)
         st.changed("spring_surface", "spring_exposed_time", index=new_surface)
         self.result.breaks.append(BreakEvent(self.t, springs))

@@ -32,22 +32,26 @@ def depth_limit(skin_depth: float, h: float) -> float:
 
 def node_depths(spring_nodes: np.ndarray, rest: np.ndarray, alive: np.ndarray,
                 sources: np.ndarray, limit: float, depth: np.ndarray | None = None,
-                region: np.ndarray | None = None) -> np.ndarray:
+                region: np.ndarray | None = None,
+                springs: np.ndarray | None = None) -> np.ndarray:
     """(N,) shortest distance along alive springs from each node to a ``sources`` node
     ((N,) bool), inf where it exceeds ``limit``. With ``depth`` and ``region`` ((N,) bool)
     only the region's nodes are recomputed, the others keep ``depth`` as the boundary
-    values (the region must hold every node whose distance may have changed)."""
+    values (the region must hold every node whose distance may have changed); ``springs``
+    (indices) then names the springs that touch the region (default: found here)."""
     n = len(sources)
     if depth is None or region is None:
         d = np.full(n, np.inf)
         region = np.ones(n, dtype=bool)
+        springs = None
     else:
         d = depth.copy()
         d[region] = np.inf
     d[sources & region] = 0.0
-    a, b = spring_nodes[:, 0], spring_nodes[:, 1]
-    use = alive & (region[a] | region[b])
-    a, b, w = a[use], b[use], rest[use]
+    if springs is None:
+        springs = np.nonzero(region[spring_nodes[:, 0]] | region[spring_nodes[:, 1]])[0]
+    springs = springs[alive[springs]]
+    a, b, w = spring_nodes[springs, 0], spring_nodes[springs, 1], rest[springs]
     into_b, into_a = region[b], region[a]
     # Bellman-Ford over the springs that touch the region: distances within the limit
     # are reached in at most limit / (shortest spring) + 1 rounds

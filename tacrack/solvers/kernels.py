@@ -59,6 +59,18 @@ def _shrink_ratio(age, a3, a2, a1, limit, t_limit):
 
 
 @ti.func
+def _skin_ratio(f, age, a3, a2, a1, limit, t_limit):
+    """A of a spring weighing f in the skin (drying.skin_depth), dried for ``age`` hours:
+    1 - f (1 - A(age)); A(age) itself at f = 1 (the paper's bits at S = h / 2), 1 at f = 0."""
+    a = 1.0
+    if f >= 1.0:
+        a = _shrink_ratio(age, a3, a2, a1, limit, t_limit)
+    elif f > 0.0:
+        a = 1.0 - f * (1.0 - _shrink_ratio(age, a3, a2, a1, limit, t_limit))
+    return a
+
+
+@ti.func
 def _moisture_shrink_ratio(w, a_wet, limit, curve, a3, a2, a1, t_limit):
     """A(w) of the diffusion model (tacrack.physics.moisture.shrink_ratio): ``curve`` 0 the
     linear law limit + (a_wet - limit) clip(w, 0, 1), 1 the paper's A(t) at the time
@@ -106,20 +118,9 @@ def dry_springs(spring_nodes: nd, x: nd, spring_alive: nd, spring_surface: nd,
                 w = 0.5 * (moisture[spring_nodes[s, 0]] + moisture[spring_nodes[s, 1]])
                 a_new = _moisture_shrink_ratio(w, a_wet, limit, curve, a3, a2, a1, t_limit)
             elif use_skin != 0:
-                if skin[s] >= 1.0:  # (A itself, not 1 - (1 - A): the paper's bits at S = h / 2)
-                    a_new = _shrink_ratio(t_now - spring_exposed_time[s], a3, a2, a1, limit,
-                                          t_limit)
-                elif skin[s] > 0.0:
-                    dry = 1.0 - _shrink_ratio(t_now - spring_exposed_time[s], a3, a2, a1, limit,
-                                              t_limit)
-                    a_new = 1.0 - skin[s] * dry
-                if skin2[s] >= 1.0:
-                    a_new = ti.min(a_new, _shrink_ratio(t_now - exposed_time2[s], a3, a2, a1,
-                                                        limit, t_limit))
-                elif skin2[s] > 0.0:
-                    dry2 = 1.0 - _shrink_ratio(t_now - exposed_time2[s], a3, a2, a1, limit,
-                                               t_limit)
-                    a_new = ti.min(a_new, 1.0 - skin2[s] * dry2)
+                a_new = ti.min(
+                    _skin_ratio(skin[s], t_now - spring_exposed_time[s], a3, a2, a1, limit, t_limit),
+                    _skin_ratio(skin2[s], t_now - exposed_time2[s], a3, a2, a1, limit, t_limit))
             elif spring_surface[s] != 0:
                 a_new = _shrink_ratio(t_now - spring_exposed_time[s], a3, a2, a1, limit, t_limit)
             a_new = ti.min(a_new, a_old)  # A never rises again

@@ -150,7 +150,7 @@ class Mechanics:
         d = self.state.dev
         if "spring_skin" in d:
             return d["spring_skin"], d["spring_skin2"], d["spring_exposed_time2"], 1
-        if self._no_moisture is None:
+        if self._no_moisture is None:  # (the same one-element stand-in as the moisture's)
             self._no_moisture = ti.ndarray(ti.f64, shape=1)
         return self._no_moisture, self._no_moisture, self._no_moisture, 0
 
