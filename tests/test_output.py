@@ -482,8 +482,8 @@ def test_killed_at_random_moments_and_resumed_ends_byte_identical(tmp_path, refe
         _, err = p.communicate(timeout=300)
         frames = len(list((out / "snapshots").glob("frame_*.npz"))) if (out / "snapshots").exists() else 0
         log.append(("resume" if cmd is resume else "start", sig.name if sig else "", p.returncode, frames))
-        if p.returncode == 0 and sig is None:
-            break
+        if p.returncode == 0:  # finished (a signal sent as the run ended can land while the
+            break  # interpreter shuts down: exit 0, the run complete; the folder is checked below)
         lines = [l for l in err.splitlines() if l.strip() and not l.startswith("[Taichi]")]
         if sig == signal.SIGINT and p.returncode == 130:
             assert len(lines) == 1 and "interrupted" in lines[0], err
