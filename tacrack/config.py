@@ -96,6 +96,11 @@ class DryingConfig:
     gauge_length: float = 0.4
     """[cm] the gauge of threshold_scaling = 'gauge' (default: the paper's cell, where the
     gauge is the spring itself)"""
+    gauge_fit: str = "nearest"
+    """how a gauge chain meets ``gauge_length``: 'nearest', whole springs, the odd multiple of
+    the spring's length closest to it (so the gauge moves with h: 0.5 / 0.333 / 0.417 cm for
+    a 4 cm cube's edges at 24 / 36 / 48 cells); 'exact', the chain's end springs counted in
+    part, so the gauge is ``gauge_length`` at any h (``fracture.gauge_chains``)"""
     skin_depth: float = 0.0
     """[cm] surface model: 0 (the paper), only the springs of exposed faces dry, so the dried
     skin is one cell thick at any h; > 0, every spring within this depth of an exposed drying
@@ -360,6 +365,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "model": "surface | diffusion",
         "threshold_scaling": "fixed | energy | gauge | cohesive",
         "gauge_length": "float (0, 1e4]",
+        "gauge_fit": "nearest | exact",
         "softening_teeth": "int [1, 64]",
         "skin_depth": "float [0, 1e4]",
     },
@@ -747,6 +753,9 @@ CROSS_RULES = (
     (lambda c: c.drying.skin_depth == 0 or c.drying.model == "surface",
      lambda c: f"drying.skin_depth ({c.drying.skin_depth:g}) belongs to drying.model = 'surface'; "
                "the diffusion model dries every spring by its moisture"),
+    (lambda c: c.drying.gauge_fit == "nearest" or c.drying.threshold_scaling == "gauge",
+     lambda c: f"drying.gauge_fit = {c.drying.gauge_fit!r} belongs to drying.threshold_scaling = "
+               f"'gauge' (it is {c.drying.threshold_scaling!r})"),
     (lambda c: not (c.solver.local_relax and c.solver.break_reduction is not None),
      lambda c: "solver.break_reduction and solver.local_relax are two ways of relaxing break "
                "rounds; set one of them"),

@@ -163,18 +163,29 @@ class SkinDrying:
 class GaugeThresholds:
     """Gauge chains of threshold_scaling = 'gauge': the two end nodes and the rest distance
     of every spring's gauge are state (a chain that a break cuts falls back to the spring
-    itself); the member lists are constant (``fracture.gauge_chains``)."""
+    itself); the member lists are constant (``fracture.gauge_chains``). With
+    ``drying.gauge_fit = 'exact'`` the chain's part springs at its ends are state too (the
+    nodes beyond its ends and the fractions, ``spring_gauge_a2/b2/wa/wb``)."""
+
+    PART_FIELDS = (("spring_gauge_a2", "i4"), ("spring_gauge_b2", "i4"),
+                   ("spring_gauge_wa", "f8"), ("spring_gauge_wb", "f8"))
 
     def __init__(self, model, state):
         lat = model.lattice
-        a, b, rest, off, members = fracture.gauge_chains(lat, model.config.drying.gauge_length)
-        for name, dtype, value in (("spring_gauge_a", "i4", a), ("spring_gauge_b", "i4", b),
-                                   ("spring_gauge_rest", "f8", rest)):
+        dry = model.config.drying
+        g = fracture.gauge_chains(lat, dry.gauge_length, dry.gauge_fit)
+        self.exact = dry.gauge_fit == "exact"
+        fields = [("spring_gauge_a", "i4", g.a), ("spring_gauge_b", "i4", g.b),
+                  ("spring_gauge_rest", "f8", g.rest)]
+        if self.exact:
+            fields += [(name, dtype, value) for (name, dtype), value
+                       in zip(self.PART_FIELDS, (g.a2, g.b2, g.wa, g.wb))]
+        for name, dtype, value in fields:
             state.add_field(name, Field("spring", dtype, "host", doc="gauge chain of the threshold"))
             state.set(name, value)
         state.sync()
         self.lattice, self.state = lat, state
-        self.offsets, self.members = off, members
+        self.offsets, self.members = g.offsets, g.members
 
     def cut(self, dead: np.ndarray):
         """Springs whose gauge chain holds a spring that just stopped carrying load measure
@@ -186,6 +197,12 @@ class GaugeThresholds:
             st.spring_gauge_b[cut] = lat.spring_nodes[cut, 1]
             st.spring_gauge_rest[cut] = lat.spring_rest_length[cut]
             st.changed("spring_gauge_a", "spring_gauge_b", "spring_gauge_rest")
+            if self.exact:
+                st.spring_gauge_a2[cut] = lat.spring_nodes[cut, 0]
+                st.spring_gauge_b2[cut] = lat.spring_nodes[cut, 1]
+                st.spring_gauge_wa[cut] = 0.0
+                st.spring_gauge_wb[cut] = 0.0
+                st.changed(*(name for name, _ in self.PART_FIELDS))
 
 
 class SofteningTeeth:

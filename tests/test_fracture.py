@@ -131,7 +131,7 @@ def test_gauge_chains_are_straight_and_cut_by_breaks():
     from tacrack.physics.fracture import chains_through, gauge_chains
     from tacrack.physics.lattice import build_box
     lat = build_box((2.0, 1.0, 1.0), 0.1, density=1.0)
-    a, b, rest, off, members = gauge_chains(lat, 0.4)
+    a, b, rest, off, members = gauge_chains(lat, 0.4)[:5]
     x, sn, L0 = lat.node_position, lat.spring_nodes, lat.spring_rest_length
     d_chain, d_spring = x[b] - x[a], x[sn[:, 1]] - x[sn[:, 0]]
     cos = np.einsum("ij,ij->i", d_chain, d_spring) / (rest * L0)

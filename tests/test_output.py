@@ -344,6 +344,11 @@ RESUME_CASES = [
     # second clock); 50 breaks by 16 h, the first at 10.5 h
     ("skin depth", with_changes(TINY, size=(2.0, 2.0, 2.0), cell_size=0.25, hours=16.0,
                                 **{"drying.skin_depth": 0.4}), 12.0),
+    # h = 0.25 < the gauge: chains with part springs at their ends (state: spring_gauge_a2,
+    # b2, wa, wb, cut by breaks)
+    ("exact gauge", with_changes(TINY, size=(2.0, 2.0, 2.0), cell_size=0.25, hours=16.0,
+                                 **{"drying.threshold_scaling": "gauge",
+                                    "drying.gauge_fit": "exact"}), 12.0),
 ]
 
 

@@ -12,6 +12,8 @@ ratio > 1 in index order. Plain numpy.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 
@@ -77,15 +79,47 @@ def fracture_energy_per_area(clay, h: float, a: float, gain: float = 1.0) -> flo
     return per_cell / (h * h)
 
 
-def gauge_chains(lattice, gauge_length: float):
+class GaugeChains(NamedTuple):
+    """Every spring's gauge (``gauge_chains``): the chain of spring s runs from node a[s] to
+    b[s] (whole springs) and on, by the fractions wa[s] and wb[s], along the next springs to
+    the nodes a2[s] and b2[s]; its rest length is rest[s]; it holds the springs
+    members[offsets[s]:offsets[s+1]] (s itself and any counted in part). With whole springs
+    only (``fit = 'nearest'``) wa = wb = 0 and a2 = a, b2 = b."""
+    a: np.ndarray
+    b: np.ndarray
+    rest: np.ndarray
+    offsets: np.ndarray
+    members: np.ndarray
+    a2: np.ndarray
+    b2: np.ndarray
+    wa: np.ndarray
+    wb: np.ndarray
+
+
+GAUGE_FITS = ("nearest", "exact")
+"""``drying.gauge_fit``: how a gauge chain meets the gauge length"""
+
+
+def gauge_chains(lattice, gauge_length: float, fit: str = "nearest") -> GaugeChains:
     """The gauge of every spring for ``drying.threshold_scaling = 'gauge'``: the straight
-    chain of collinear springs centred on it, k springs on each side with
-    k = round((gauge_length / L0 - 1) / 2) >= 0 (so the chain's length is the closest odd
-    multiple of L0 to the gauge length, ties to the longer), cut short where the body ends. The paper measured
-    C over such a gauge: the widest interval between equally spaced marks on a stretched
-    sample. Returns (end node a, end node b, rest distance, member offsets, members):
-    the chain of spring s runs from node a[s] to b[s] and holds the springs
-    members[offsets[s]:offsets[s+1]] (s itself included)."""
+    chain of collinear springs centred on it, cut short where the body ends. The paper
+    measured C over such a gauge: the widest interval between equally spaced marks on a
+    stretched sample.
+
+    - ``fit = 'nearest'``: k whole springs on each side, k = round((gauge_length / L0 - 1)
+      / 2) >= 0, so the chain's length is the closest odd multiple of L0 to the gauge
+      length (ties to the longer). That length moves with h: for the edges of a 4 cm
+      cube's lattice 0.5 / 0.333 / 0.417 cm at 24 / 36 / 48 cells, for its face diagonals
+      0.236 / 0.471 / 0.354 cm.
+    - ``fit = 'exact'``: k = floor((gauge_length / L0 - 1) / 2) whole springs on each side
+      and then the next spring on each side counted in part, by w = (gauge_length / L0 - 1)
+      / 2 - k: the chain's ends are the points that fraction along those springs, so its
+      rest length is the gauge length at any h where the body allows (a uniform strain
+      reads the same as with whole springs; an opening delta inside it reads delta /
+      gauge_length). A spring longer than the gauge is its own gauge (w = 0), as with
+      'nearest'; where the body ends before the part spring, that end has none (w = 0)."""
+    if fit not in GAUGE_FITS:
+        raise ValueError(f"unknown gauge fit {fit!r}; expected one of {GAUGE_FITS}")
     grid = np.asarray(lattice.node_grid, dtype=np.int64)
     n = lattice.node_count
     sn = lattice.spring_nodes.astype(np.int64)
@@ -103,32 +137,58 @@ def gauge_chains(lattice, gauge_length: float):
         return np.where((u >= 0) & (v >= 0) & (skeys[i] == k), order[i], -1)
 
     e = grid[sn[:, 1]] - grid[sn[:, 0]]
-    # ties (g = 4 L0: chains of 3 and 5 equally far) go to the longer chain, robust to the
-    # last bit of L0
-    k = np.maximum(0, np.floor((gauge_length / lattice.spring_rest_length - 1.0) / 2.0 + 0.5 + 1e-9))
+    half = (gauge_length / lattice.spring_rest_length - 1.0) / 2.0  # springs on each side
+    if fit == "nearest":
+        # ties (g = 4 L0: chains of 3 and 5 equally far) go to the longer chain, robust to
+        # the last bit of L0
+        k = np.maximum(0, np.floor(half + 0.5 + 1e-9))
+        frac = np.zeros(ns)
+    else:
+        k = np.maximum(0, np.floor(half + 1e-9))
+        frac = np.where(half > 0.0, half - k, 0.0)
+        frac[frac < 1e-9] = 0.0
     k = k.astype(np.int64)
     a, b = sn[:, 0].copy(), sn[:, 1].copy()
+    a2, b2, wa, wb = a.copy(), b.copy(), np.zeros(ns), np.zeros(ns)
     owners, members = [np.arange(ns)], [np.arange(ns)]
-    for end, sign in ((a, -1), (b, 1)):
+
+    def step_from(end, sign):
+        g = grid[end] + sign * e + 1
+        inside = np.all((g >= 0) & (g < np.array(lut.shape)), axis=1)
+        nxt = np.full(ns, -1, dtype=np.int64)
+        nxt[inside] = lut[tuple(g[inside].T)]
+        return nxt, spring_between(end, nxt)
+
+    for end, far, w, sign in ((a, a2, wa, -1), (b, b2, wb, 1)):
         active = k > 0
+        took = np.zeros(ns, dtype=np.int64)  # whole springs this side holds
         for step in range(int(k.max(initial=0))):
-            g = grid[end] + sign * e + 1
-            inside = np.all((g >= 0) & (g < np.array(lut.shape)), axis=1)
-            nxt = np.full(ns, -1, dtype=np.int64)
-            nxt[inside] = lut[tuple(g[inside].T)]
-            spr = spring_between(end, nxt)
+            nxt, spr = step_from(end, sign)
             ok = active & (step < k) & (spr >= 0)
             owners.append(np.nonzero(ok)[0])
             members.append(spr[ok])
             end[ok] = nxt[ok]
+            took[ok] += 1
             active &= ok
+        # the part spring beyond the whole ones, where this side holds all k of them
+        want = (frac > 0.0) & (took == k)
+        if want.any():
+            nxt, spr = step_from(end, sign)
+            ok = want & (spr >= 0)
+            owners.append(np.nonzero(ok)[0])
+            members.append(spr[ok])
+            far[ok] = nxt[ok]
+            w[ok] = frac[ok]
+        far[w == 0.0] = end[w == 0.0]
     x0 = lattice.node_position
-    rest = np.linalg.norm(x0[b] - x0[a], axis=1)
+    pa = x0[a] + wa[:, None] * (x0[a2] - x0[a])
+    pb = x0[b] + wb[:, None] * (x0[b2] - x0[b])
+    rest = np.linalg.norm(pb - pa, axis=1)
     owner, member = np.concatenate(owners), np.concatenate(members)
     srt = np.lexsort((member, owner))
     offsets = np.zeros(ns + 1, dtype=np.int64)
     np.cumsum(np.bincount(owner, minlength=ns), out=offsets[1:])
-    return a, b, rest, offsets, member[srt]
+    return GaugeChains(a, b, rest, offsets, member[srt], a2, b2, wa, wb)
 
 
 def chains_through(offsets, members, springs) -> np.ndarray:

@@ -145,6 +145,7 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
                     spring_threshold: nd, spring_dir: nd, spring_tension: nd,
                     spring_ha: nd, spring_hb: nd, spring_energy: nd, spring_ratio: nd,
                     clamp: ti.i32, gauge_a: nd, gauge_b: nd, gauge_rest: nd, use_gauge: ti.i32,
+                    gauge_a2: nd, gauge_b2: nd, gauge_wa: nd, gauge_wb: nd,
                     tooth: nd, tooth_strain: nd, tooth_stiffness: nd, use_teeth: ti.i32):
     """Per spring: direction, tension, energy, stretch/threshold ratio and the
     tangent K_s = ha I + hb d d^T with ha = k (1 - L/l), hb = k - ha: the exact
@@ -152,7 +153,9 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
     positive semi-definite in compression. With ``use_gauge`` = 1 the stretch that is
     compared with the threshold is measured over the spring's gauge chain, between
     nodes gauge_a and gauge_b whose rest distance is gauge_rest (drying.threshold_scaling
-    = 'gauge'; tacrack.physics.fracture.gauge_chains). With ``use_teeth`` = 1 a spring on
+    = 'gauge'; tacrack.physics.fracture.gauge_chains); with ``use_gauge`` = 2 its ends lie
+    the fractions gauge_wa and gauge_wb further, along the springs to gauge_a2 and gauge_b2
+    (drying.gauge_fit = 'exact'). With ``use_teeth`` = 1 a spring on
     tooth t of its saw-tooth (drying.threshold_scaling = 'cohesive') has the stiffness
     k tooth_stiffness[t] and the critical strain (C - 1) tooth_strain[t]
     (tacrack.physics.fracture.teeth_tables)."""
@@ -179,7 +182,12 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
             spring_hb[s] = _stored(spring_hb, k - ha)
             # stretch over the natural (dried) length L0 A, over the threshold; springs that
             # cannot break (both ends held) report 0
-            if use_gauge != 0:
+            if use_gauge == 2:
+                pa = x[gauge_a[s]] + gauge_wa[s] * (x[gauge_a2[s]] - x[gauge_a[s]])
+                pb = x[gauge_b[s]] + gauge_wb[s] * (x[gauge_b2[s]] - x[gauge_b[s]])
+                spring_ratio[s] = ((pb - pa).norm() / (gauge_rest[s] * spring_ratio_a[s])
+                                   / threshold * spring_breakable[s])
+            elif use_gauge != 0:
                 glen = (x[gauge_b[s]] - x[gauge_a[s]]).norm()
                 spring_ratio[s] = (glen / (gauge_rest[s] * spring_ratio_a[s]) / threshold
                                    * spring_breakable[s])

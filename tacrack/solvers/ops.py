@@ -191,14 +191,20 @@ class Mechanics:
                       self.spring_hb, tooth, tooth_stiffness, use)
 
     def _gauge_args(self):
-        """(gauge_a, gauge_b, gauge_rest, use them) for the geometry kernel."""
+        """(gauge_a, gauge_b, gauge_rest, use them: 0 / 1 / 2 with part springs at the ends,
+        gauge_a2, gauge_b2, gauge_wa, gauge_wb) for the geometry kernel."""
         d = self.state.dev
-        if "spring_gauge_a" in d:
-            return d["spring_gauge_a"], d["spring_gauge_b"], d["spring_gauge_rest"], 1
         if self._no_gauge is None:
             self._no_gauge = (ti.ndarray(ti.i32, shape=1), ti.ndarray(ti.i32, shape=1),
                               ti.ndarray(ti.f64, shape=1))
-        return (*self._no_gauge, 0)
+        ni, _, nf = self._no_gauge
+        if "spring_gauge_a" not in d:
+            return (*self._no_gauge, 0, ni, ni, nf, nf)
+        if "spring_gauge_wa" in d:
+            return (d["spring_gauge_a"], d["spring_gauge_b"], d["spring_gauge_rest"], 2,
+                    d["spring_gauge_a2"], d["spring_gauge_b2"], d["spring_gauge_wa"],
+                    d["spring_gauge_wb"])
+        return d["spring_gauge_a"], d["spring_gauge_b"], d["spring_gauge_rest"], 1, ni, ni, nf, nf
 
     def _teeth_args(self):
         """(tooth of each spring, tooth strains, tooth stiffnesses, use them) for the geometry

@@ -1,0 +1,137 @@
+"""The gauge of ``drying.threshold_scaling = 'gauge'`` fitted to its length exactly
+(``drying.gauge_fit = 'exact'``, tacrack.physics.fracture.gauge_chains).
+
+References: the definition (a straight chain centred on the spring whose rest length is the
+gauge length, its end springs counted in part), closed-form readings of two displacement
+fields through the solver's own geometry kernel (a uniform stretch reads the stretch at any
+fit; an opening delta across one spring reads delta over the chain's rest length), and the
+paper's cell, where the gauge is the spring itself with either fit."""
+import numpy as np
+import pytest
+
+from tacrack.config import ConfigError
+from tacrack.physics.fracture import gauge_chains
+from tacrack.physics.lattice import build_box
+from tacrack.scenes import get_scene, with_changes
+from tacrack.simulation import Simulation
+
+TINY = get_scene("cube", "tiny")
+GAUGE = 0.4
+
+
+def _inner(lat, margin):
+    x, sn = lat.node_position, lat.spring_nodes
+    lo, hi = x.min(0) + margin, x.max(0) - margin
+    return (x[sn].min(axis=1) > lo).all(axis=1) & (x[sn].max(axis=1) < hi).all(axis=1)
+
+
+@pytest.mark.parametrize("h", [4 / 24, 4 / 36, 4 / 48, 0.1])
+def test_exact_gauges_have_the_gauge_length_at_any_h(h):
+    """Away from the surface every chain is straight, centred on its spring and exactly
+    the gauge length long (round-off: sums of a few h); with whole springs it is the odd
+    multiple of the spring's length nearest the gauge, which moves with h."""
+    lat = build_box((2.0, 2.0, 2.0), h, density=1.0)
+    x, sn, L0 = lat.node_position, lat.spring_nodes, lat.spring_rest_length
+    inner = _inner(lat, GAUGE)
+    g = gauge_chains(lat, GAUGE, "exact")
+    pa = x[g.a] + g.wa[:, None] * (x[g.a2] - x[g.a])
+    pb = x[g.b] + g.wb[:, None] * (x[g.b2] - x[g.b])
+    assert np.abs(g.rest[inner] - GAUGE).max() < 1e-12
+    assert np.allclose(np.linalg.norm(pb - pa, axis=1), g.rest)
+    mid = 0.5 * (x[sn[:, 0]] + x[sn[:, 1]])
+    assert np.abs(0.5 * (pa + pb) - mid)[inner].max() < 1e-12  # centred on the spring
+    cos = np.einsum("ij,ij->i", pb - pa, x[sn[:, 1]] - x[sn[:, 0]]) / (g.rest * L0)
+    assert np.allclose(cos, 1.0)
+    # the members are the whole springs and the part ones: ceil(gauge / L0) or one more
+    count = np.diff(g.offsets)[inner]
+    m = GAUGE / L0[inner]
+    k = np.floor((m - 1) / 2 + 1e-9)
+    part = (m - 1) / 2 - k > 1e-9
+    assert np.array_equal(count, (2 * k + 1 + 2 * part).astype(int))
+    near = gauge_chains(lat, GAUGE, "nearest")
+    kn = np.maximum(0, np.floor((m - 1) / 2 + 0.5 + 1e-9))
+    assert np.allclose(near.rest[inner], (2 * kn + 1) * L0[inner])
+    assert (near.wa == 0).all() and (near.wb == 0).all()
+    assert np.array_equal(near.a2, near.a) and np.array_equal(near.b2, near.b)
+
+
+def test_at_the_paper_cell_both_fits_are_the_spring_itself():
+    """h = 0.4 cm = the gauge: edges are their own gauge, diagonals (longer) too."""
+    lat = build_box((3.2, 3.2, 3.2), 0.4, density=1.0)
+    e, n = gauge_chains(lat, GAUGE, "exact"), gauge_chains(lat, GAUGE, "nearest")
+    for f in ("a", "b", "rest", "offsets", "members", "a2", "b2", "wa", "wb"):
+        assert np.array_equal(getattr(e, f), getattr(n, f)), f
+    assert np.allclose(e.rest, lat.spring_rest_length)
+
+
+def _sim(h, fit, n_cells=14):
+    cfg = with_changes(TINY, size=(n_cells * h,) * 3, cell_size=h, hours=0.0,
+                       **{"drying.threshold_scaling": "gauge", "drying.gauge_fit": fit,
+                          "drying.threshold_spread": 0.0, "gravity": False})
+    return Simulation(cfg)
+
+
+def _read(sim, x):
+    """The solver's stretch-over-threshold at positions x, times the threshold: the gauge's
+    stretch (A = 1 before drying)."""
+    sim.state.set("x", x)
+    sim.mech.geometry()
+    return sim.mech.ratio() * sim.state.dev["spring_threshold"].to_numpy()
+
+
+@pytest.mark.parametrize("fit", ["nearest", "exact"])
+def test_the_kernel_reads_a_uniform_stretch_and_an_opening(fit):
+    """x = (1 + eps) X reads 1 + eps at every breakable spring, whatever its gauge. Nodes
+    above a plane lifted by delta: a vertical edge crossing the plane, deep inside, reads
+    1 + delta / (its chain's rest length), which 'exact' makes 1 + delta / gauge."""
+    h = 0.1
+    sim = _sim(h, fit)
+    X = sim.model.x_rest
+    sn = sim.lattice.spring_nodes
+    eps = 0.01
+    got = _read(sim, (1.0 + eps) * X)
+    br = sim.mech.ratio() > 0  # springs that can break report their ratio
+    assert br.sum() > 0.5 * len(sn)
+    assert np.abs(got[br] - (1.0 + eps)).max() < 1e-12
+    z0 = X[:, 2].min() + 5.5 * h  # a plane between node layers 5 and 6
+    delta = 0.003
+    x = X.copy()
+    x[X[:, 2] > z0, 2] += delta
+    got = _read(sim, x)
+    a, b = X[sn[:, 0]], X[sn[:, 1]]
+    vertical = (np.abs(a[:, :2] - b[:, :2]).max(axis=1) < 1e-9)
+    crossing = vertical & (np.minimum(a[:, 2], b[:, 2]) < z0) & (np.maximum(a[:, 2], b[:, 2]) > z0)
+    lo, hi = X.min(0) + GAUGE, X.max(0) - GAUGE
+    inside = crossing & (a[:, :2] > lo[:2]).all(axis=1) & (a[:, :2] < hi[:2]).all(axis=1)
+    assert inside.sum() >= 4
+    rest = sim.state.spring_gauge_rest[inside]
+    assert np.abs(got[inside] - (1.0 + delta / rest)).max() < 1e-12
+    want_rest = GAUGE if fit == "exact" else 5 * h  # h = 0.1: 5 springs, 0.5 cm, nearest
+    assert np.allclose(rest, want_rest)
+
+
+def test_a_break_cuts_the_exact_gauges_through_it_to_the_spring_itself():
+    """A break in a spring that a chain counts only in part cuts that chain too: it falls
+    back to the spring's own stretch (ends the spring's nodes, no part springs, rest its
+    length); a chain far from the break keeps its gauge."""
+    sim = _sim(0.1, "exact")
+    st, sn, L0 = sim.state, sim.lattice.spring_nodes, sim.lattice.spring_rest_length
+    s = int(np.nonzero(st.spring_gauge_wb > 0)[0][0])
+    ends = sorted((int(st.spring_gauge_b[s]), int(st.spring_gauge_b2[s])))
+    p = int(np.nonzero((sn[:, 0] == ends[0]) & (sn[:, 1] == ends[1]))[0][0])
+    far = int(np.argmax(np.linalg.norm(sim.model.x_rest[sn[:, 0]] - sim.model.x_rest[sn[p, 0]],
+                                       axis=1) * (st.spring_gauge_wa > 0)))
+    kept = {f: getattr(st, f)[far] for f in ("spring_gauge_a", "spring_gauge_rest", "spring_gauge_wa")}
+    sim._gauge.cut(np.array([p]))
+    assert st.spring_gauge_a[s] == sn[s, 0] and st.spring_gauge_b[s] == sn[s, 1]
+    assert st.spring_gauge_wa[s] == 0.0 and st.spring_gauge_wb[s] == 0.0
+    assert st.spring_gauge_rest[s] == L0[s]
+    assert {f: getattr(st, f)[far] for f in kept} == kept and kept["spring_gauge_wa"] > 0
+
+
+def test_gauge_fit_belongs_to_the_gauge_threshold():
+    with pytest.raises(ConfigError, match="gauge_fit"):
+        with_changes(TINY, **{"drying.gauge_fit": "exact"}).validate()
+    with pytest.raises(ConfigError, match="gauge_fit"):
+        with_changes(TINY, **{"drying.threshold_scaling": "gauge",
+                              "drying.gauge_fit": "longest"}).validate()
