@@ -208,17 +208,42 @@ PACKED = ("spring_alive", "spring_broken", "spring_surface", "spring_released", 
 """boolean arrays a compact frame stores as bits (np.packbits) under NAME_bits"""
 
 
-def stretch_over_threshold(spring_nodes, x, l0, ratio_a, threshold, breakable, alive) -> np.ndarray:
+def stretch_over_threshold(spring_nodes, x, l0, ratio_a, threshold, breakable, alive,
+                           gauge: dict | None = None) -> np.ndarray:
     """(S,) a spring's stretch over its threshold, the breaking criterion (> 1 breaks):
-    length / (L0 A) / threshold, times breakable; dead springs 0 (as the solver has it)."""
+    length / (L0 A) / threshold, times breakable; dead springs 0 (as the solver has it).
+    With ``gauge`` (``gauge_ends``: the chains of threshold_scaling = 'gauge'), the length
+    and L0 are the spring's gauge's, as the solver compares them (``kernels.spring_geometry``)."""
     ends = np.asarray(spring_nodes)
-    length = np.linalg.norm(x[ends[:, 0]] - x[ends[:, 1]], axis=1)
+    if gauge is None:
+        length = np.linalg.norm(x[ends[:, 0]] - x[ends[:, 1]], axis=1)
+    else:
+        a, b = x[gauge["a"]], x[gauge["b"]]
+        pa = a + gauge["wa"][:, None] * (x[gauge["a2"]] - a)
+        pb = b + gauge["wb"][:, None] * (x[gauge["b2"]] - b)
+        length, l0 = np.linalg.norm(pb - pa, axis=1), gauge["rest"]
     with np.errstate(divide="ignore", invalid="ignore"):
         r = length / (np.asarray(l0, np.float64) * np.asarray(ratio_a, np.float64)) \
             / np.asarray(threshold, np.float64)
     if breakable is not None:
         r = r * np.asarray(breakable, dtype=bool)
     return np.where(np.asarray(alive, bool) & np.isfinite(r), r, 0.0)
+
+
+def gauge_ends(snap) -> dict | None:
+    """The gauge chains a full snapshot of a threshold_scaling = 'gauge' run holds (its
+    state: ``spring_gauge_*``), for ``stretch_over_threshold``; None without them. Whole
+    chains (drying.gauge_fit = 'nearest') have no part springs: a2 = a, b2 = b, w = 0."""
+    if "spring_gauge_a" not in snap:
+        return None
+    a = np.asarray(snap["spring_gauge_a"], np.int64)
+    b = np.asarray(snap["spring_gauge_b"], np.int64)
+    part = "spring_gauge_wa" in snap
+    return dict(a=a, b=b, rest=np.asarray(snap["spring_gauge_rest"], np.float64),
+                a2=np.asarray(snap["spring_gauge_a2"], np.int64) if part else a,
+                b2=np.asarray(snap["spring_gauge_b2"], np.int64) if part else b,
+                wa=np.asarray(snap["spring_gauge_wa"], np.float64) if part else np.zeros(len(a)),
+                wb=np.asarray(snap["spring_gauge_wb"], np.float64) if part else np.zeros(len(a)))
 
 
 def is_compact(snap) -> bool:
@@ -240,8 +265,8 @@ def compact_snapshot(snap: dict) -> dict:
     if all(k in snap for k in ("spring_rest_length", "spring_ratio_a", "spring_threshold")):
         out["spring_ratio"] = stretch_over_threshold(
             snap["spring_nodes"], x, snap["spring_rest_length"], snap["spring_ratio_a"],
-            snap["spring_threshold"], snap.get("spring_breakable"), snap["spring_alive"]
-        ).astype(np.float16)
+            snap["spring_threshold"], snap.get("spring_breakable"), snap["spring_alive"],
+            gauge_ends(snap)).astype(np.float16)
     for k in PACKED:
         if k in snap:
             out[k + "_bits"] = np.packbits(np.asarray(snap[k], bool))

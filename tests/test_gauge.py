@@ -135,3 +135,34 @@ def test_gauge_fit_belongs_to_the_gauge_threshold():
     with pytest.raises(ConfigError, match="gauge_fit"):
         with_changes(TINY, **{"drying.threshold_scaling": "gauge",
                               "drying.gauge_fit": "longest"}).validate()
+
+
+@pytest.mark.parametrize("fit", ["nearest", "exact"])
+def test_a_frame_stores_the_gauge_stretch_the_solver_breaks_by(fit, tmp_path):
+    """A gauge run's frames (compact and exported) carry the solver's own criterion, the
+    stretch over each spring's gauge: the last full frame compacted equals ``mech.ratio()``
+    at the run's end to float16 rounding (relative 2^-11); each spring's own stretch, the
+    negative control, is farther off than that."""
+    from tacrack import recorder
+    from tacrack.export import _spring_ratio
+    # h = 0.125: whole gauges of three springs, exact ones of 3.2
+    cfg = with_changes(TINY, size=(1.5, 1.5, 1.5), cell_size=0.125, hours=13.0,
+                       **{"drying.threshold_scaling": "gauge", "drying.gauge_fit": fit})
+    sim = Simulation(cfg, out_dir=tmp_path / "run")
+    sim.run()
+    want = sim.mech.ratio()
+    last = sorted((tmp_path / "run" / "snapshots").glob("*.npz"))[-1]
+    full = recorder.read_frame(last)
+    assert not recorder.is_compact(full) and float(full["time_h"]) == 13.0
+    back = recorder.expand_snapshot(recorder.compact_snapshot(full))
+    tol = 2.0 ** -11 * np.abs(want) + 1e-12
+    assert np.all(np.abs(back["spring_ratio"] - want) <= tol)
+    exported = _spring_ratio({k: full[k] for k in full if k != "spring_ratio"}, sim.lattice,
+                             np.asarray(full["node_position"], np.float64), full["spring_alive"])
+    assert np.abs(exported - want).max() < 1e-12
+    own = recorder.stretch_over_threshold(full["spring_nodes"], full["node_position"],
+                                          full["spring_rest_length"], full["spring_ratio_a"],
+                                          full["spring_threshold"], full["spring_breakable"],
+                                          full["spring_alive"])
+    assert np.any(np.abs(own - want) > tol)
+
