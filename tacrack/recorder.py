@@ -218,9 +218,8 @@ def stretch_over_threshold(spring_nodes, x, l0, ratio_a, threshold, breakable, a
     if gauge is None:
         length = np.linalg.norm(x[ends[:, 0]] - x[ends[:, 1]], axis=1)
     else:
-        a, b = x[gauge["a"]], x[gauge["b"]]
-        pa = a + gauge["wa"][:, None] * (x[gauge["a2"]] - a)
-        pb = b + gauge["wb"][:, None] * (x[gauge["b2"]] - b)
+        from tacrack.physics.fracture import gauge_points
+        pa, pb = gauge_points(x, *(gauge[k] for k in ("a", "b", "a2", "b2", "wa", "wb")))
         length, l0 = np.linalg.norm(pb - pa, axis=1), gauge["rest"]
     with np.errstate(divide="ignore", invalid="ignore"):
         r = length / (np.asarray(l0, np.float64) * np.asarray(ratio_a, np.float64)) \

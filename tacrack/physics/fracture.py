@@ -96,6 +96,14 @@ class GaugeChains(NamedTuple):
     wb: np.ndarray
 
 
+def gauge_points(x, a, b, a2, b2, wa, wb):
+    """(pa, pb): the end points of every gauge at positions x, the nodes a and b moved the
+    fractions wa and wb towards a2 and b2 (``GaugeChains``; w = 0: the nodes themselves).
+    ``kernels.spring_geometry`` does the same per spring."""
+    pa, pb = x[a], x[b]
+    return pa + wa[:, None] * (x[a2] - pa), pb + wb[:, None] * (x[b2] - pb)
+
+
 GAUGE_FITS = ("nearest", "exact")
 """``drying.gauge_fit``: how a gauge chain meets the gauge length"""
 
@@ -180,9 +188,7 @@ def gauge_chains(lattice, gauge_length: float, fit: str = "nearest") -> GaugeCha
             far[ok] = nxt[ok]
             w[ok] = frac[ok]
         far[w == 0.0] = end[w == 0.0]
-    x0 = lattice.node_position
-    pa = x0[a] + wa[:, None] * (x0[a2] - x0[a])
-    pb = x0[b] + wb[:, None] * (x0[b2] - x0[b])
+    pa, pb = gauge_points(lattice.node_position, a, b, a2, b2, wa, wb)
     rest = np.linalg.norm(pb - pa, axis=1)
     owner, member = np.concatenate(owners), np.concatenate(members)
     srt = np.lexsort((member, owner))

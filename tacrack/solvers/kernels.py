@@ -182,13 +182,12 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
             spring_hb[s] = _stored(spring_hb, k - ha)
             # stretch over the natural (dried) length L0 A, over the threshold; springs that
             # cannot break (both ends held) report 0
-            if use_gauge == 2:
-                pa = x[gauge_a[s]] + gauge_wa[s] * (x[gauge_a2[s]] - x[gauge_a[s]])
-                pb = x[gauge_b[s]] + gauge_wb[s] * (x[gauge_b2[s]] - x[gauge_b[s]])
-                spring_ratio[s] = ((pb - pa).norm() / (gauge_rest[s] * spring_ratio_a[s])
-                                   / threshold * spring_breakable[s])
-            elif use_gauge != 0:
-                glen = (x[gauge_b[s]] - x[gauge_a[s]]).norm()
+            if use_gauge != 0:
+                pa, pb = x[gauge_a[s]], x[gauge_b[s]]
+                if use_gauge == 2:  # the part springs at the chain's ends
+                    pa += gauge_wa[s] * (x[gauge_a2[s]] - pa)
+                    pb += gauge_wb[s] * (x[gauge_b2[s]] - pb)
+                glen = (pb - pa).norm()
                 spring_ratio[s] = (glen / (gauge_rest[s] * spring_ratio_a[s]) / threshold
                                    * spring_breakable[s])
             else:
