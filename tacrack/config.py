@@ -219,12 +219,12 @@ class SolverConfig:
     tangent_layout: str = "spring"
     """how the CG's tangent products read the springs' tangent: 'spring', through the
     adjacency's spring index (each spring's direction and coefficients read twice, once
-    from each end); 'entry', from a copy per adjacency entry (direction, ha, hb in the
-    order the product reads them, remade once after each geometry pass: 5 more numbers per
-    entry in the storage of ``tangent_precision``). The same values; the products differ
-    in their last bits only (Taichi's fast math orders the two kernels' sums differently),
-    and the runs compared broke the same springs (docs/benchmarks.md, 'The tangent per
-    adjacency entry')"""
+    from each end); 'entry', from a copy per adjacency entry (sqrt(hb) d and ha, in the
+    order the product reads them, remade once after each geometry pass: 4 more numbers per
+    entry in the storage of ``tangent_precision``). The same tangent; the products differ
+    in their last bits only (the rounding of sqrt(hb) d, and the order Taichi's fast math
+    gives the two kernels' sums), and the runs compared broke the same springs
+    (docs/benchmarks.md, 'The tangent per adjacency entry')"""
 
 
 @dataclass(frozen=True)

@@ -2,12 +2,14 @@
 products read each spring's direction and coefficients from a copy made per CSR entry, in
 the order the product reads them, instead of through the adjacency's spring index.
 
-References: the copy is the springs' own values (bit for bit, in either storage), kept up
-to date through the passes that change them (geometry, the in-place clamp, the dead
-springs' clear); the product from it is the per-spring product up to the order of the
-floating-point operations (Taichi compiles with fast math, so LLVM may reassociate the
-sums differently in the two kernels: a bound of a few units of round-off of the terms'
-magnitudes); a whole run breaks the same springs."""
+References: the copy is made of the springs' own values (w = sqrt(hb) d and ha, to the
+storage's rounding, in either storage), kept up to date through the passes that change them
+(geometry, the in-place clamp, the dead springs' clear); the product from it is the
+per-spring product up to the rounding of w and the order of the floating-point operations
+(Taichi compiles with fast math, so LLVM may reassociate the sums differently in the two
+kernels: a bound of a few units of round-off of the terms' magnitudes); the clamped
+product (the multigrid smoother's operator) likewise; a whole run breaks the same
+springs."""
 import numpy as np
 import pytest
 import taichi as ti
@@ -18,6 +20,7 @@ from tacrack.model import build_model
 from tacrack.physics.lattice import build_box
 from tacrack.scenes import get_scene, with_changes
 from tacrack.simulation import Simulation
+from tacrack.solvers import kernels as K
 from tacrack.solvers.ops import Mechanics
 from tacrack.solvers.static import relax
 from tacrack.state import new_state
@@ -41,9 +44,22 @@ def _strained_box(precision: str, layout: str):
 
 
 def _expected_entries(model, mech):
+    """(sqrt(hb) d, ha) per CSR entry from the springs' stored values, in f64."""
     spr = model.dev.csr_spring.to_numpy()
-    return np.concatenate([mech.spring_dir.to_numpy()[spr], mech.spring_ha.to_numpy()[spr, None],
-                           mech.spring_hb.to_numpy()[spr, None]], axis=1)
+    d = mech.spring_dir.to_numpy()[spr].astype(np.float64)
+    hb = mech.spring_hb.to_numpy()[spr].astype(np.float64)
+    assert (hb >= 0.0).all()  # hb = k L / l: the layout rests on it
+    return np.concatenate([np.sqrt(hb)[:, None] * d,
+                           mech.spring_ha.to_numpy()[spr, None].astype(np.float64)], axis=1)
+
+
+def _same_entries(got, mech, model):
+    """The copy equals the springs' values rounded once to the storage (a rounding of a
+    correctly rounded f64 value: at most one unit of the storage's last place, plus the
+    f64 product's own few ulps)."""
+    want = _expected_entries(model, mech)
+    eps = np.finfo(got.dtype).eps
+    return np.all(np.abs(got.astype(np.float64) - want) <= 2 * eps * np.abs(want) + 1e-300)
 
 
 @pytest.mark.parametrize("precision", ["f64", "f32"])
@@ -52,19 +68,19 @@ def test_the_entry_copy_is_the_springs_values_and_follows_every_pass_that_change
     entries, _, _ = mech.tangent_coefs()
     got = entries.to_numpy()
     assert got.dtype == (np.float32 if precision == "f32" else np.float64)
-    assert got.shape == (2 * model.spring_count, 5)
-    assert np.array_equal(got, _expected_entries(model, mech))
+    assert got.shape == (2 * model.spring_count, 4)
+    assert _same_entries(got, mech, model)
     # the clamp changes the compressed springs' ha and hb: the copy follows
     assert (got[:, 3] < 0).any()
     mech.clamp_tangent()
     clamped = mech.tangent_coefs()[0].to_numpy()
-    assert np.array_equal(clamped, _expected_entries(model, mech))
+    assert _same_entries(clamped, mech, model) and not _same_entries(got, mech, model)
     assert (clamped[:, 3] >= 0).all()
     # dead springs' entries zeroed by the clear as the geometry pass would
     dead = np.arange(0, model.spring_count, 7)
     mech.clear_springs(dead)
     cleared = mech.tangent_coefs()[0].to_numpy()
-    assert np.array_equal(cleared, _expected_entries(model, mech))
+    assert _same_entries(cleared, mech, model)
     on_dead = np.isin(model.dev.csr_spring.to_numpy(), dead)
     assert on_dead.sum() == 2 * len(dead) and not cleared[on_dead].any()
     # negative control: a geometry pass at other positions without asking for the
@@ -73,8 +89,8 @@ def test_the_entry_copy_is_the_springs_values_and_follows_every_pass_that_change
     moved = ti.Vector.ndarray(3, ti.f64, shape=len(x))
     moved.from_numpy(x * 1.01)
     mech.geometry(moved)
-    assert not np.array_equal(mech.entry_tangent.to_numpy(), _expected_entries(model, mech))
-    assert np.array_equal(mech.tangent_coefs()[0].to_numpy(), _expected_entries(model, mech))
+    assert not _same_entries(mech.entry_tangent.to_numpy(), mech, model)
+    assert _same_entries(mech.tangent_coefs()[0].to_numpy(), mech, model)
 
 
 @pytest.mark.parametrize("precision", ["f64", "f32"])
@@ -99,10 +115,70 @@ def test_the_product_from_entries_is_the_per_spring_product_to_roundoff(precisio
     scale = np.zeros(model.node_count)
     np.add.at(scale, sn[:, 0], mag)
     np.add.at(scale, sn[:, 1], mag)
+    # times the sum of the terms' magnitudes (the standard bound for recursive summation);
+    # the entry's w = sqrt(hb) d is rounded once to the storage (half a unit of its last
+    # place per component, on top of the f64 square root's and product's own), and the term
+    # (w . dp) w carries it twice: at most 3 of the storage's eps more
+    bound = 17 * EPS + 3 * np.finfo(_STORAGE[precision]).eps
     diff = np.linalg.norm(qe - qs, axis=1)
-    assert np.all(diff <= 17 * EPS * scale + 1e-300)
-    assert abs(pq_e - pq_s) <= 17 * EPS * float(np.abs(p_np).sum(axis=1) @ scale)
+    assert np.all(diff <= bound * scale + 1e-300)
+    assert abs(pq_e - pq_s) <= bound * float(np.abs(p_np).sum(axis=1) @ scale)
     assert np.abs(qs).max() > 0.0
+
+
+_STORAGE = {"f64": np.float64, "f32": np.float32}
+
+
+@ti.kernel
+def _psd_apply(p: ti.types.ndarray(), q: ti.types.ndarray(), x: ti.types.ndarray(),
+               node_mass: ti.types.ndarray(), node_fixed: ti.types.ndarray(),
+               anchor_k: ti.types.ndarray(), csr_offset: ti.types.ndarray(),
+               csr_neighbour: ti.types.ndarray(), csr_spring: ti.types.ndarray(),
+               spring_dir: ti.types.ndarray(), spring_ha: ti.types.ndarray(),
+               spring_hb: ti.types.ndarray(), table_z: ti.f64, table_x_max: ti.f64,
+               contact_k: ti.f64):
+    """q = K_psd p through ``kernels._row`` with the clamp (the multigrid smoother's
+    operator, which the solver applies to the per-entry tangent when it has one)."""
+    for i in x:
+        q[i] = K._row(i, p, False, 0, True, x, node_mass, node_fixed, anchor_k, csr_offset,
+                      csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb, table_z,
+                      table_x_max, contact_k, 0.0)
+
+
+@pytest.mark.parametrize("precision", ["f64", "f32"])
+def test_the_clamped_product_from_entries_is_the_per_spring_one_to_roundoff(precision):
+    """Reference: K_psd p from the springs' arrays (ha < 0 set to 0, hb to hb + ha, the
+    block-Jacobi blocks' operator) against the entries' (1 + ha / |w|^2) (w . dp) w. The
+    box has compressed springs (ha < 0), so the clamp's branch runs; the exact product
+    from the same entries, which does not clamp, is the negative control."""
+    model, by_entry, sn = _strained_box(precision, "entry")
+    by_spring = Mechanics(model, by_entry.state, precision=precision)
+    by_spring.geometry()
+    ha, hb = by_spring.spring_ha.to_numpy(), by_spring.spring_hb.to_numpy()
+    assert (ha < 0).sum() > 10
+    rng = np.random.default_rng(6)
+    p_np = rng.standard_normal((model.node_count, 3))
+    p = ti.Vector.ndarray(3, ti.f64, shape=model.node_count)
+    p.from_numpy(p_np)
+    q = [ti.Vector.ndarray(3, ti.f64, shape=model.node_count) for _ in range(2)]
+    m = model.dev
+    for mech, out in ((by_entry, q[0]), (by_spring, q[1])):
+        _psd_apply(p, out, mech.x, m.node_mass, mech.node_fixed, mech.anchor_k_eff,
+                   m.csr_offset, m.csr_neighbour, m.csr_spring, *mech.tangent_coefs(),
+                   *mech.table_args())
+    qe, qs = q[0].to_numpy(), q[1].to_numpy()
+    # as the exact product's bound, plus the clamp's factor: ha / |w|^2 with |w|^2 = hb |d|^2
+    # rounded (|d| = 1 to the storage's rounding): a few more of the storage's eps
+    dp = np.linalg.norm(p_np[sn[:, 0]] - p_np[sn[:, 1]], axis=1)
+    mag = (np.abs(ha) + np.abs(hb)) * dp
+    scale = np.zeros(model.node_count)
+    np.add.at(scale, sn[:, 0], mag)
+    np.add.at(scale, sn[:, 1], mag)
+    bound = 17 * EPS + 6 * np.finfo(_STORAGE[precision]).eps
+    assert np.all(np.linalg.norm(qe - qs, axis=1) <= bound * scale + 1e-300)
+    exact = ti.Vector.ndarray(3, ti.f64, shape=model.node_count)
+    by_entry.tangent_apply(p, exact, 0.0)
+    assert np.linalg.norm(exact.to_numpy() - qs, axis=1).max() > 1e3 * bound * scale.max()
 
 
 def test_a_run_with_entries_breaks_the_same_springs():

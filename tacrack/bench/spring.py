@@ -148,7 +148,7 @@ def entry_layout(m):
     (``solver.tangent_layout = 'entry'``, ``kernels.entry_tangent``) for the tangent
     products; everything else shared with ``m``."""
     from types import SimpleNamespace
-    entry = ti.Vector.ndarray(5, m.spring_dir.dtype, shape=m.csr_spring.shape[0])
+    entry = ti.Vector.ndarray(K.ENTRY_WIDTH, m.spring_dir.dtype, shape=m.csr_spring.shape[0])
     K.entry_tangent(m.csr_spring, m.spring_dir, m.spring_ha, m.spring_hb, entry)
     return SimpleNamespace(**{**vars(m), "layout": "entry",
                               "coefs": (entry, m.spring_ha, m.spring_hb)})
@@ -265,7 +265,7 @@ def iteration_bytes(model) -> dict:
                + v * n + 8 * n + 4 * n + 8 * n  # x, node_mass, node_fixed, node_anchor_k
                + 4 * (n + 1) + 4 * e)  # csr_offset, csr_neighbour
     if model.layout == "entry":
-        tangent += 5 * w * e  # the per-entry copy: direction, ha, hb of every entry
+        tangent += K.ENTRY_WIDTH * w * e  # the per-entry tangent: sqrt(hb) d, ha of every entry
     else:
         tangent += 4 * e + 5 * w * s  # csr_spring; spring_dir, spring_ha, spring_hb
     step = 2 * v * n + v * n + 2 * v * n + v * n + 9 * w * n + v * n  # u rw, p, r rw, q, P, z w

@@ -33,12 +33,17 @@ def _dtype(arr):
     return (t.element_type() if hasattr(t, "element_type") else t,)
 
 
+ENTRY_WIDTH = 4
+"""numbers per CSR entry of the per-entry tangent (``solver.tangent_layout = 'entry'``):
+w = sqrt(hb) d and ha (``entry_tangent``)"""
+
+
 def _per_entry(arr):
-    """Whether a tangent-coefficient argument is the per-CSR-entry layout (elements of 5:
-    direction, ha, hb; ``Mechanics.entry_tangent``) rather than the springs' directions
-    (elements of 3), read at compile time (``_row``)."""
+    """Whether a tangent-coefficient argument is the per-CSR-entry layout (elements of
+    ``ENTRY_WIDTH``: sqrt(hb) d, ha; ``Mechanics.entry_tangent``) rather than the springs'
+    directions (elements of 3), read at compile time (``_row``)."""
     t = arr.get_type().element_type
-    return tuple(t.shape()) == (5,) if hasattr(t, "shape") else False
+    return tuple(t.shape()) == (ENTRY_WIDTH,) if hasattr(t, "shape") else False
 
 
 @ti.func
@@ -467,29 +472,36 @@ def _row(i, p: ti.template(), packed: ti.template(), slot, clamp: ti.template(),
     (ha clamped at 0, the block-Jacobi blocks' operator); ``packed``: p is slot ``slot`` of
     a packed vector array (``_at``). ``spring_dir`` is either the springs' directions, with
     their coefficients in spring_ha and spring_hb, or the tangent per CSR entry (elements of
-    5: direction, ha, hb, the same values copied into the adjacency's order,
-    ``solver.tangent_layout = 'entry'``), read in order with no indirection through
-    csr_spring (spring_ha, spring_hb and csr_spring then unread)."""
+    ``ENTRY_WIDTH``: w = sqrt(hb) d and ha, made from the springs' values in the adjacency's
+    order, ``solver.tangent_layout = 'entry'``), read in order with no indirection through
+    csr_spring (spring_ha, spring_hb and csr_spring then unread). A spring's term is
+    ha dp + hb (d . dp) d, from an entry ha dp + (w . dp) w; clamped (an ha < 0 set to 0,
+    hb to hb + ha), (1 + ha / |w|^2) (w . dp) w."""
     y = ti.Vector([0.0, 0.0, 0.0])
     if node_fixed[i] != 7:
         pi = _at(p, packed, slot, i)
         for e in range(csr_offset[i], csr_offset[i + 1]):
             dp = pi - _at(p, packed, slot, csr_neighbour[e])
-            d = ti.Vector([0.0, 0.0, 0.0])
-            ha, hb = 0.0, 0.0
             if ti.static(_per_entry(spring_dir)):
                 c = ti.cast(spring_dir[e], ti.f64)
-                d = ti.Vector([c[0], c[1], c[2]])
-                ha, hb = c[3], c[4]
+                w = ti.Vector([c[0], c[1], c[2]])
+                ha, f = c[3], 1.0
+                if ti.static(clamp):
+                    if ha < 0.0:
+                        ww = w.dot(w)
+                        if ww > 0.0:
+                            f += ha / ww
+                        ha = 0.0
+                y += ha * dp + (f * w.dot(dp)) * w
             else:
                 s = csr_spring[e]
                 d = ti.cast(spring_dir[s], ti.f64)
                 ha, hb = ti.cast(spring_ha[s], ti.f64), ti.cast(spring_hb[s], ti.f64)
-            if ti.static(clamp):
-                c = ti.max(ha, 0.0)
-                hb = ha + hb - c
-                ha = c
-            y += ha * dp + (hb * d.dot(dp)) * d
+                if ti.static(clamp):
+                    c = ti.max(ha, 0.0)
+                    hb = ha + hb - c
+                    ha = c
+                y += ha * dp + (hb * d.dot(dp)) * d
         y += _node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, node_anchor_k[i]) * pi
         y += (damp * node_mass[i]) * pi
         y = _mask(y, node_fixed[i])
@@ -498,13 +510,17 @@ def _row(i, p: ti.template(), packed: ti.template(), slot, clamp: ti.template(),
 
 @ti.kernel
 def entry_tangent(csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd, entry: nd):
-    """The tangent per CSR entry (``solver.tangent_layout = 'entry'``): entry[e] = (d, ha,
-    hb) of spring csr_spring[e], in the storage's own dtype (a copy: ``_row`` computes the
-    same terms from either layout, up to the order fast math gives their sums)."""
+    """The tangent per CSR entry (``solver.tangent_layout = 'entry'``): entry[e] = (sqrt(hb)
+    d, ha) of spring s = csr_spring[e], computed in f64 from s's stored values and stored in
+    the storage's own dtype. Four numbers, not five: hb = k L / l is never negative (k - ha
+    with ha = k (1 - L / l); the clamp's hb + ha = k where ha < 0; 0 on a dead spring), so
+    hb d d^T = w w^T. ``_row`` computes the same terms from either layout, up to the
+    rounding of w (and the order fast math gives the sums)."""
     for e in csr_spring:
         s = csr_spring[e]
-        d = spring_dir[s]
-        entry[e] = ti.Vector([d[0], d[1], d[2], spring_ha[s], spring_hb[s]])
+        d = ti.cast(spring_dir[s], ti.f64)
+        w = ti.sqrt(ti.max(ti.cast(spring_hb[s], ti.f64), 0.0)) * d
+        entry[e] = _stored(entry, ti.Vector([w[0], w[1], w[2], ti.cast(spring_ha[s], ti.f64)]))
 
 
 @ti.func

@@ -57,10 +57,11 @@ class Mechanics:
         self.spring_tension = ti.ndarray(ti.f64, shape=s)
         self.spring_ha = ti.ndarray(self.tangent_dtype, shape=s)
         self.spring_hb = ti.ndarray(self.tangent_dtype, shape=s)
-        self.entry_tangent = (ti.Vector.ndarray(5, self.tangent_dtype, shape=2 * s)
+        self.entry_tangent = (ti.Vector.ndarray(K.ENTRY_WIDTH, self.tangent_dtype, shape=2 * s)
                               if layout == "entry" else None)
-        """``solver.tangent_layout = 'entry'``: the tangent (direction, ha, hb) copied per CSR
-        entry, in the adjacency's order, for the CG's tangent products (``tangent_coefs``)"""
+        """``solver.tangent_layout = 'entry'``: the tangent (sqrt(hb) d, ha) per CSR entry, in
+        the adjacency's order, for the CG's tangent products (``tangent_coefs``,
+        ``kernels.entry_tangent``)"""
         self._entries_stale = True
         self.spring_energy = ti.ndarray(ti.f64, shape=s)
         self.spring_ratio = ti.ndarray(ti.f64, shape=s)
