@@ -53,7 +53,8 @@ import numpy as np
 
 from tacrack.cli import OneLineParser
 from tacrack.physics.topology import intact_from_springs, tet_pieces
-from tacrack.recorder import gauge_ends, read_frame, run_file, stretch_over_threshold
+from tacrack.recorder import (criterion_threshold, gauge_ends, read_frame, run_file,
+                              stretch_over_threshold)
 from tacrack.surface import (CRACK_WALL_SHADE, DRY_CLAY, KIND_CRACK, WET_CLAY, SurfaceMesh,
                              lattice_arrays_from_npz, surface_mesh)
 
@@ -122,14 +123,19 @@ def list_snapshots(folder) -> list[tuple[int, Path]]:
 
 
 _OPTIONAL_KEYS = ("tet_intact", "burst", "spring_ratio", "spring_ratio_a", "spring_threshold",
-                  "spring_breakable", "spring_rest_length")
+                  "spring_breakable", "spring_rest_length", "spring_tooth", "tooth_strain",
+                  "spring_gauge_a", "spring_gauge_b", "spring_gauge_rest", "spring_gauge_a2",
+                  "spring_gauge_b2", "spring_gauge_wa", "spring_gauge_wb")
+"""what ``load_snapshot`` keeps besides ``SNAPSHOT_KEYS``: the breaking criterion's inputs
+(a full snapshot holds no ``spring_ratio``; ``_spring_ratio`` computes it from these)"""
 
 
 def _spring_ratio(d: dict, lattice, x: np.ndarray, alive: np.ndarray) -> np.ndarray | None:
     """(S,) stretch over threshold, the breaking criterion (> 1 breaks): the snapshot's
     ``spring_ratio``, else length / (L0 * shrink ratio A) / threshold (times breakable)
     from ``spring_ratio_a`` and ``spring_threshold`` (over each spring's gauge where the
-    snapshot holds gauge chains: ``recorder.gauge_ends``), as the solver computes it; dead
+    snapshot holds gauge chains: ``recorder.gauge_ends``; against a cohesive spring's tooth:
+    ``recorder.criterion_threshold``), as the solver computes it; dead
     springs 0. None when the snapshot has neither."""
     if "spring_ratio" in d:
         return np.asarray(d["spring_ratio"], dtype=np.float64)
@@ -139,7 +145,7 @@ def _spring_ratio(d: dict, lattice, x: np.ndarray, alive: np.ndarray) -> np.ndar
     rest = lattice.node_position
     l0 = (np.asarray(d["spring_rest_length"], dtype=np.float64) if "spring_rest_length" in d
           else np.linalg.norm(rest[ends[:, 0]] - rest[ends[:, 1]], axis=1))
-    return stretch_over_threshold(ends, x, l0, d["spring_ratio_a"], d["spring_threshold"],
+    return stretch_over_threshold(ends, x, l0, d["spring_ratio_a"], criterion_threshold(d),
                                   d.get("spring_breakable"), alive, gauge_ends(d))
 
 

@@ -229,6 +229,19 @@ def stretch_over_threshold(spring_nodes, x, l0, ratio_a, threshold, breakable, a
     return np.where(np.asarray(alive, bool) & np.isfinite(r), r, 0.0)
 
 
+def criterion_threshold(snap) -> np.ndarray:
+    """(S,) the threshold a snapshot's springs are compared with: ``spring_threshold``, or
+    for a threshold_scaling = 'cohesive' run (``spring_tooth`` and the teeth's strains
+    ``tooth_strain`` in the snapshot) the tooth's, 1 + (C - 1) tooth_strain[tooth], as the
+    solver has it (``kernels.spring_geometry``)."""
+    thr = np.asarray(snap["spring_threshold"], np.float64)
+    if "spring_tooth" in snap and "tooth_strain" in snap:
+        rho = np.asarray(snap["tooth_strain"], np.float64)
+        tooth = np.clip(np.asarray(snap["spring_tooth"], np.int64), 0, len(rho) - 1)
+        thr = 1.0 + (thr - 1.0) * rho[tooth]
+    return thr
+
+
 def gauge_ends(snap) -> dict | None:
     """The gauge chains a full snapshot of a threshold_scaling = 'gauge' run holds (its
     state: ``spring_gauge_*``), for ``stretch_over_threshold``; None without them. Whole
@@ -264,7 +277,7 @@ def compact_snapshot(snap: dict) -> dict:
     if all(k in snap for k in ("spring_rest_length", "spring_ratio_a", "spring_threshold")):
         out["spring_ratio"] = stretch_over_threshold(
             snap["spring_nodes"], x, snap["spring_rest_length"], snap["spring_ratio_a"],
-            snap["spring_threshold"], snap.get("spring_breakable"), snap["spring_alive"],
+            criterion_threshold(snap), snap.get("spring_breakable"), snap["spring_alive"],
             gauge_ends(snap)).astype(np.float16)
     for k in PACKED:
         if k in snap:
@@ -621,6 +634,8 @@ def snapshot_dict(model, state, *, fragments: int, broken: int, released: int,
         node_mass=lat.node_mass, node_rest_position=model.x_rest,
         node_anchor_k=model.node_anchor_k, spring_breakable=model.spring_breakable,
         mechanics=json.dumps(mechanics_constants(model)), scene=model.config.to_json())
+    if "spring_tooth" in snap:  # threshold_scaling = 'cohesive': the teeth's strains
+        snap["tooth_strain"] = np.asarray(model.tooth_strain, np.float64)
     if breaks is not None:
         snap.update(
             break_round_h=np.array([e.time_h for e in breaks], dtype=np.float64),

@@ -158,3 +158,34 @@ def test_clamping_the_tangent_in_place_keeps_the_teeth_stiffness():
     m.geometry(clamp=True)
     assert np.array_equal(ha, m.spring_ha.to_numpy())
     assert np.array_equal(hb, m.spring_hb.to_numpy())
+
+
+def test_a_frame_stores_the_stretch_over_the_teeth_threshold_the_solver_breaks_by(tmp_path):
+    """A cohesive spring on tooth t is compared with 1 + (C - 1) rho_t, not with C: the
+    snapshot carries the teeth's strains, so its compact frame and an export read from it
+    carry the solver's own criterion (``mech.ratio()``, to float16 rounding, relative 2^-11,
+    in the compact frame; to round-off in the export). The negative control, the base
+    threshold C, is farther off than that on the softened springs."""
+    from tacrack import recorder
+    from tacrack.export import load_snapshot
+    sim = _pulled_cube("cohesive", 2.3)
+    sim.step(0.0)
+    st = sim.state
+    assert (st.spring_tooth == 1).sum() == 4  # the four verticals softened, unbroken
+    sim.mech.geometry()
+    want = sim.mech.ratio()
+    full = sim.snapshot()
+    assert "tooth_strain" in full and np.array_equal(full["tooth_strain"], sim.model.tooth_strain)
+    back = recorder.expand_snapshot(recorder.compact_snapshot(full))
+    tol = 2.0 ** -11 * np.abs(want) + 1e-12
+    assert np.all(np.abs(back["spring_ratio"] - want) <= tol)
+    path = tmp_path / "frame_00000.npz"
+    np.savez(path, **full)
+    exported = load_snapshot(path, sim.lattice).spring_ratio
+    assert np.abs(exported - want).max() < 1e-12
+    base = recorder.stretch_over_threshold(full["spring_nodes"], full["node_position"],
+                                           full["spring_rest_length"], full["spring_ratio_a"],
+                                           full["spring_threshold"], full["spring_breakable"],
+                                           full["spring_alive"])
+    softened = st.spring_tooth == 1
+    assert np.all(np.abs(base[softened] - want[softened]) > 10 * tol[softened])

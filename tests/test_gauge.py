@@ -144,7 +144,7 @@ def test_a_frame_stores_the_gauge_stretch_the_solver_breaks_by(fit, tmp_path):
     at the run's end to float16 rounding (relative 2^-11); each spring's own stretch, the
     negative control, is farther off than that."""
     from tacrack import recorder
-    from tacrack.export import _spring_ratio
+    from tacrack.export import _spring_ratio, load_snapshot
     # h = 0.125: whole gauges of three springs, exact ones of 3.2
     cfg = with_changes(TINY, size=(1.5, 1.5, 1.5), cell_size=0.125, hours=13.0,
                        **{"drying.threshold_scaling": "gauge", "drying.gauge_fit": fit})
@@ -160,6 +160,11 @@ def test_a_frame_stores_the_gauge_stretch_the_solver_breaks_by(fit, tmp_path):
     exported = _spring_ratio({k: full[k] for k in full if k != "spring_ratio"}, sim.lattice,
                              np.asarray(full["node_position"], np.float64), full["spring_alive"])
     assert np.abs(exported - want).max() < 1e-12
+    # and through the export's reader, which keeps only the keys it knows: the gauge chains
+    # must be among them (a full snapshot holds no spring_ratio of its own)
+    assert "spring_ratio" not in full
+    read = load_snapshot(last, sim.lattice).spring_ratio
+    assert np.abs(read - want).max() < 1e-12
     own = recorder.stretch_over_threshold(full["spring_nodes"], full["node_position"],
                                           full["spring_rest_length"], full["spring_ratio_a"],
                                           full["spring_threshold"], full["spring_breakable"],
