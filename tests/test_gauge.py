@@ -171,3 +171,51 @@ def test_a_frame_stores_the_gauge_stretch_the_solver_breaks_by(fit, tmp_path):
                                           full["spring_alive"])
     assert np.any(np.abs(own - want) > tol)
 
+
+
+def _tip_concentration(h, scaling, eps=1e-3):
+    """A 4 x 4 x 0.5 cm plate (no gravity, no spread) stretched by eps along x with its two
+    x faces held at (1 + eps) X; a through crack of 1 cm cut across the plane x = 2 + h/2
+    (between node planes), y in (1.5, 2.5); relaxed. Returns the largest strain the
+    criterion reads among the x springs within 1 cm of the crack's plane, over eps."""
+    from tacrack.solvers.static import relax
+    cfg = with_changes(TINY, size=(4.0, 4.0, 0.5), cell_size=h, hours=0.0,
+                       **{"drying.threshold_scaling": scaling,
+                          "drying.gauge_fit": "exact" if scaling == "gauge" else "nearest",
+                          "drying.threshold_spread": 0.0, "gravity": False})
+    sim = Simulation(cfg)
+    X, sn = sim.model.x_rest, sim.lattice.spring_nodes
+    held = np.where((X[:, 0] < 1e-9) | (X[:, 0] > 4.0 - 1e-9), 7, 0).astype(np.int32)
+    sim.state.set("node_held", held)
+    sim.state.set("x", (1.0 + eps) * X)
+    a, b = X[sn[:, 0]], X[sn[:, 1]]
+    xc, ymid = 2.0 + 0.5 * h, 0.5 * (a[:, 1] + b[:, 1])
+    cut = np.nonzero((np.minimum(a[:, 0], b[:, 0]) < xc) & (np.maximum(a[:, 0], b[:, 0]) > xc)
+                     & (ymid > 1.5) & (ymid < 2.5))[0]
+    assert len(cut) > 0
+    sim.break_springs(cut)
+    sim.state.sync()
+    relax(sim.mech, tolerance=1e-8)
+    sim.mech.geometry()
+    strain = sim.mech.ratio() * sim.state.dev["spring_threshold"].to_numpy() - 1.0
+    along_x = (np.abs(b[:, 0] - a[:, 0]) > 1e-9) & (np.abs(b[:, 1:] - a[:, 1:]).max(axis=1) < 1e-9)
+    near = along_x & sim.state.spring_alive & (np.abs(0.5 * (a[:, 0] + b[:, 0]) - xc) < 1.0)
+    return float(strain[near].max()) / eps
+
+
+def test_the_gauge_bounds_the_crack_tip_concentration_under_refinement():
+    """Reference: linear elastic fracture mechanics. Ahead of a crack tip the strain grows
+    as r^(-1/2), so a spring's own stretch, read at r ~ h, grows by sqrt(2) = 1.41 per
+    halving of h (a little less while the spring's length and the crack's discretisation
+    still matter: at least 1.25 asserted; 1.34 / 1.36 measured); a gauge of fixed length
+    reads the field averaged over 0.4 cm, which stays finite as h -> 0 (the integral of
+    r^(-1/2) converges), so its reading must grow less and less (at most 1.15 at the last
+    halving, measured 1.10, and by less than the spring's own stretch does by 0.15 or more).
+    Why it matters: a criterion that reads a sharper peak on a finer lattice makes the finer
+    lattice a more brittle clay (docs/fracture.md, 'The crack tip under refinement')."""
+    own = [_tip_concentration(h, "fixed") for h in (0.25, 0.125, 0.0625)]
+    gauge = [_tip_concentration(h, "gauge") for h in (0.25, 0.125, 0.0625)]
+    assert own[1] / own[0] >= 1.25 and own[2] / own[1] >= 1.25
+    assert gauge[2] / gauge[1] <= 1.15
+    assert gauge[2] / gauge[1] <= own[2] / own[1] - 0.15
+    assert all(g > 1.5 for g in gauge)  # a concentration it reads (1.89 / 2.35 / 2.58)
