@@ -79,3 +79,14 @@ def numpy_balance(sim):
     free = fixed != 7
     return (float(np.sqrt((force[free] ** 2).sum(axis=1).mean())),
             float(np.sqrt((scale[free] ** 2).mean())))
+
+
+def own_stretch_criterion(snap):
+    """A full snapshot's stretch over its base threshold, each spring's own length over its
+    own natural length (no gauge, no tooth): the criterion frames stored before they read
+    the gauge's or the tooth's, and the negative control of the tests that they do."""
+    from tacrack.recorder import stretch_over_threshold
+    return stretch_over_threshold(snap["spring_nodes"], snap["node_position"],
+                                  snap["spring_rest_length"], snap["spring_ratio_a"],
+                                  snap["spring_threshold"], snap["spring_breakable"],
+                                  snap["spring_alive"])

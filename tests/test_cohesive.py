@@ -10,6 +10,7 @@ import csv
 import numpy as np
 import pytest
 
+from _helpers import own_stretch_criterion
 from tacrack.config import DryingConfig, SceneConfig, SolverConfig
 from tacrack.physics import fracture
 from tacrack.physics.material import PAPER_CLAY
@@ -183,9 +184,6 @@ def test_a_frame_stores_the_stretch_over_the_teeth_threshold_the_solver_breaks_b
     np.savez(path, **full)
     exported = load_snapshot(path, sim.lattice).spring_ratio
     assert np.abs(exported - want).max() < 1e-12
-    base = recorder.stretch_over_threshold(full["spring_nodes"], full["node_position"],
-                                           full["spring_rest_length"], full["spring_ratio_a"],
-                                           full["spring_threshold"], full["spring_breakable"],
-                                           full["spring_alive"])
+    base = own_stretch_criterion(full)
     softened = st.spring_tooth == 1
     assert np.all(np.abs(base[softened] - want[softened]) > 10 * tol[softened])

@@ -9,6 +9,7 @@ paper's cell, where the gauge is the spring itself with either fit."""
 import numpy as np
 import pytest
 
+from _helpers import own_stretch_criterion
 from tacrack.config import ConfigError
 from tacrack.physics.fracture import gauge_chains
 from tacrack.physics.lattice import build_box
@@ -165,10 +166,7 @@ def test_a_frame_stores_the_gauge_stretch_the_solver_breaks_by(fit, tmp_path):
     assert "spring_ratio" not in full
     read = load_snapshot(last, sim.lattice).spring_ratio
     assert np.abs(read - want).max() < 1e-12
-    own = recorder.stretch_over_threshold(full["spring_nodes"], full["node_position"],
-                                          full["spring_rest_length"], full["spring_ratio_a"],
-                                          full["spring_threshold"], full["spring_breakable"],
-                                          full["spring_alive"])
+    own = own_stretch_criterion(full)
     assert np.any(np.abs(own - want) > tol)
 
 

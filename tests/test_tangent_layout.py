@@ -93,6 +93,17 @@ def test_the_entry_copy_is_the_springs_values_and_follows_every_pass_that_change
     assert _same_entries(mech.tangent_coefs()[0].to_numpy(), mech, model)
 
 
+def _term_scale(mech, p_np, sn):
+    """Per node, the sum of its springs' terms' magnitudes (|ha| + |hb|) |dp|: what a
+    rounding bound of its row is relative to."""
+    ha, hb = mech.spring_ha.to_numpy(), mech.spring_hb.to_numpy()
+    mag = (np.abs(ha) + np.abs(hb)) * np.linalg.norm(p_np[sn[:, 0]] - p_np[sn[:, 1]], axis=1)
+    scale = np.zeros(len(p_np))
+    np.add.at(scale, sn[:, 0], mag)
+    np.add.at(scale, sn[:, 1], mag)
+    return scale
+
+
 @pytest.mark.parametrize("precision", ["f64", "f32"])
 def test_the_product_from_entries_is_the_per_spring_product_to_roundoff(precision):
     model, by_entry, sn = _strained_box(precision, "entry")
@@ -109,12 +120,7 @@ def test_the_product_from_entries_is_the_per_spring_product_to_roundoff(precisio
     # each node's row is a sum of its springs' terms ha dp + hb d (d . dp) (at most 14 a
     # node here); any order of those sums and products differs by at most (terms + 3) eps
     # times the sum of the terms' magnitudes (the standard bound for recursive summation)
-    ha, hb = by_spring.spring_ha.to_numpy(), by_spring.spring_hb.to_numpy()
-    dp = np.linalg.norm(p_np[sn[:, 0]] - p_np[sn[:, 1]], axis=1)
-    mag = (np.abs(ha) + np.abs(hb)) * dp
-    scale = np.zeros(model.node_count)
-    np.add.at(scale, sn[:, 0], mag)
-    np.add.at(scale, sn[:, 1], mag)
+    scale = _term_scale(by_spring, p_np, sn)
     # times the sum of the terms' magnitudes (the standard bound for recursive summation);
     # the entry's w = sqrt(hb) d is rounded once to the storage (half a unit of its last
     # place per component, on top of the f64 square root's and product's own), and the term
@@ -154,8 +160,7 @@ def test_the_clamped_product_from_entries_is_the_per_spring_one_to_roundoff(prec
     model, by_entry, sn = _strained_box(precision, "entry")
     by_spring = Mechanics(model, by_entry.state, precision=precision)
     by_spring.geometry()
-    ha, hb = by_spring.spring_ha.to_numpy(), by_spring.spring_hb.to_numpy()
-    assert (ha < 0).sum() > 10
+    assert (by_spring.spring_ha.to_numpy() < 0).sum() > 10
     rng = np.random.default_rng(6)
     p_np = rng.standard_normal((model.node_count, 3))
     p = ti.Vector.ndarray(3, ti.f64, shape=model.node_count)
@@ -169,11 +174,7 @@ def test_the_clamped_product_from_entries_is_the_per_spring_one_to_roundoff(prec
     qe, qs = q[0].to_numpy(), q[1].to_numpy()
     # as the exact product's bound, plus the clamp's factor: ha / |w|^2 with |w|^2 = hb |d|^2
     # rounded (|d| = 1 to the storage's rounding): a few more of the storage's eps
-    dp = np.linalg.norm(p_np[sn[:, 0]] - p_np[sn[:, 1]], axis=1)
-    mag = (np.abs(ha) + np.abs(hb)) * dp
-    scale = np.zeros(model.node_count)
-    np.add.at(scale, sn[:, 0], mag)
-    np.add.at(scale, sn[:, 1], mag)
+    scale = _term_scale(by_spring, p_np, sn)
     bound = 17 * EPS + 6 * np.finfo(_STORAGE[precision]).eps
     assert np.all(np.linalg.norm(qe - qs, axis=1) <= bound * scale + 1e-300)
     exact = ti.Vector.ndarray(3, ti.f64, shape=model.node_count)
