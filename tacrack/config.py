@@ -101,6 +101,13 @@ class DryingConfig:
     the spring's length closest to it (so the gauge moves with h: 0.5 / 0.333 / 0.417 cm for
     a 4 cm cube's edges at 24 / 36 / 48 cells); 'exact', the chain's end springs counted in
     part, so the gauge is ``gauge_length`` at any h (``fracture.gauge_chains``)"""
+    gauge_band: float = 0.0
+    """[cm] threshold_scaling = 'gauge': 0, each spring's criterion is its own gauge's stretch;
+    > 0, the mean of the gauge stretches of the parallel springs in its cross-section at the
+    same depth below the drying faces whose middles lie within this distance of its own (a band
+    across the spring, along the faces: the tip of a crack is read over a width as well as over
+    the gauge's length; broken springs left out; ``fracture.band_companions``; docs/fracture.md,
+    "The crack tip under refinement")"""
     skin_depth: float = 0.0
     """[cm] surface model: 0 (the paper), only the springs of exposed faces dry, so the dried
     skin is one cell thick at any h; > 0, every spring within this depth of an exposed drying
@@ -366,6 +373,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "threshold_scaling": "fixed | energy | gauge | cohesive",
         "gauge_length": "float (0, 1e4]",
         "gauge_fit": "nearest | exact",
+        "gauge_band": "float [0, 1e4]",
         "softening_teeth": "int [1, 64]",
         "skin_depth": "float [0, 1e4]",
     },
@@ -755,6 +763,9 @@ CROSS_RULES = (
                "the diffusion model dries every spring by its moisture"),
     (lambda c: c.drying.gauge_fit == "nearest" or c.drying.threshold_scaling == "gauge",
      lambda c: f"drying.gauge_fit = {c.drying.gauge_fit!r} belongs to drying.threshold_scaling = "
+               f"'gauge' (it is {c.drying.threshold_scaling!r})"),
+    (lambda c: c.drying.gauge_band == 0 or c.drying.threshold_scaling == "gauge",
+     lambda c: f"drying.gauge_band ({c.drying.gauge_band:g}) belongs to drying.threshold_scaling = "
                f"'gauge' (it is {c.drying.threshold_scaling!r})"),
     (lambda c: not (c.solver.local_relax and c.solver.break_reduction is not None),
      lambda c: "solver.break_reduction and solver.local_relax are two ways of relaxing break "

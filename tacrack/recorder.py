@@ -274,7 +274,9 @@ def compact_snapshot(snap: dict) -> dict:
                spring_dryness=np.asarray(snap["spring_dryness"]).astype(np.float16),
                spring_count=np.int64(len(snap["spring_alive"])),
                tet_count=np.int64(len(snap["tet_intact"])))
-    if all(k in snap for k in ("spring_rest_length", "spring_ratio_a", "spring_threshold")):
+    if "spring_ratio" in snap:  # the solver's own (drying.gauge_band: a band's mean)
+        out["spring_ratio"] = np.asarray(snap["spring_ratio"]).astype(np.float16)
+    elif all(k in snap for k in ("spring_rest_length", "spring_ratio_a", "spring_threshold")):
         out["spring_ratio"] = stretch_over_threshold(
             snap["spring_nodes"], x, snap["spring_rest_length"], snap["spring_ratio_a"],
             criterion_threshold(snap), snap.get("spring_breakable"), snap["spring_alive"],

@@ -371,9 +371,12 @@ class Simulation:
     def snapshot(self) -> dict:
         """A frozen numpy copy of the state (what a snapshot file holds)."""
         broken = int((~self.state.spring_alive).sum()) - self.released_count
-        return snapshot_dict(self.model, self.state, fragments=self.fragment_count(),
-                             broken=broken, released=self.released_count, breaks=self.result.breaks,
-                             falls=self.result.falls)
+        snap = snapshot_dict(self.model, self.state, fragments=self.fragment_count(),
+                             broken=broken, released=self.released_count,
+                             breaks=self.result.breaks, falls=self.result.falls)
+        if self.config.drying.gauge_band > 0:  # a criterion no numpy of the frame recomputes
+            snap["spring_ratio"] = self.mech.ratio()
+        return snap
 
     def record(self, *, burst: bool = False) -> Frame:
         snap = self.snapshot()

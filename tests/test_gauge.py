@@ -217,3 +217,133 @@ def test_the_gauge_bounds_the_crack_tip_concentration_under_refinement():
     assert gauge[2] / gauge[1] <= 1.15
     assert gauge[2] / gauge[1] <= own[2] / own[1] - 0.15
     assert all(g > 1.5 for g in gauge)  # a concentration it reads (1.89 / 2.35 / 2.58)
+
+
+def test_a_band_is_the_parallel_springs_of_the_cross_section_at_the_same_depth():
+    """``fracture.band_companions`` on a 2 cm cube at h = 0.25 (its drying faces: all but
+    the table's), radius 0.25 = h: a top-face x spring in the face's middle has itself and the
+    two x springs beside it in the face (y +- h; the one below it, z - h, is deeper); an x
+    spring deep inside has the four beside it only where they are as deep (none of the
+    cross-section's neighbours of a spring on the cube's axis plane is)."""
+    from tacrack.physics.fracture import band_companions
+    from tacrack.model import build_model
+    cfg = with_changes(TINY, size=(2.0, 2.0, 2.0), cell_size=0.25,
+                       **{"drying.threshold_scaling": "gauge", "drying.gauge_band": 0.25})
+    lat = build_box(cfg.size, cfg.cell_size, density=cfg.clay.density)
+    model = build_model(lat, cfg)
+    X, sn = model.x_rest, lat.spring_nodes
+    off, mem = band_companions(X, sn, model.node_depth, 0.25, 0.25)
+    a, b = X[sn[:, 0]], X[sn[:, 1]]
+    mid = 0.5 * (a + b)
+    along_x = (np.abs(b[:, 0] - a[:, 0]) > 1e-9) & (np.abs(b[:, 1:] - a[:, 1:]).max(axis=1) < 1e-9)
+
+    def at(x, y, z):
+        return int(np.nonzero(along_x & (np.abs(mid - [x, y, z]).max(axis=1) < 1e-9))[0][0])
+
+    s = at(0.875, 1.0, 2.0)
+    got = sorted(mem[off[s]:off[s + 1]].tolist())
+    assert got == sorted([s, at(0.875, 0.75, 2.0), at(0.875, 1.25, 2.0)])
+    # every band holds its own spring, and only springs parallel to it in its cross-section
+    rows = np.repeat(np.arange(len(sn)), np.diff(off))
+    assert np.all(np.diff(off) >= 1) and np.all(np.isin(np.arange(len(sn)), mem[rows == np.arange(len(sn))[rows]]))
+    d = (b - a) / np.linalg.norm(b - a, axis=1)[:, None]
+    assert np.all(np.abs(np.abs((d[rows] * d[mem]).sum(axis=1)) - 1.0) < 1e-9)
+    assert np.all(np.abs(((mid[mem] - mid[rows]) * d[rows]).sum(axis=1)) < 1e-9)
+    assert np.all(np.linalg.norm(mid[mem] - mid[rows], axis=1) <= 0.25 + 1e-9)
+
+
+def test_a_band_reads_a_uniform_stretch_as_it_is_and_drops_its_broken_springs():
+    """References: a mean of equal values is that value, so x = (1 + eps) X reads 1 + eps
+    with a band of 0.3 cm as without one; and with the x stretch growing along y, x =
+    (X (1 + eps (1 + Y)), Y, Z), an x spring's own gauge reads 1 + eps (1 + y) exactly (its
+    chain's ends share its y), so its band must read the mean of that over its band's members
+    (numpy), and after a member breaks, the mean over the others."""
+    from tacrack.physics.fracture import band_companions
+    cfg = with_changes(TINY, size=(14 * 0.1,) * 3, cell_size=0.1, hours=0.0,
+                       **{"drying.threshold_scaling": "gauge", "drying.gauge_fit": "exact",
+                          "drying.gauge_band": 0.3, "drying.threshold_spread": 0.0,
+                          "gravity": False})
+    sim = Simulation(cfg)
+    X, sn = sim.model.x_rest, sim.lattice.spring_nodes
+    eps = 1e-3
+    got = _read(sim, (1.0 + eps) * X)
+    br = sim.mech.ratio() > 0
+    assert br.sum() > 0.5 * len(got)
+    assert np.abs(got[br] - (1.0 + eps)).max() < 1e-12
+    off, mem = band_companions(X, sn, sim.model.node_depth, 0.1, 0.3)
+    a, b = X[sn[:, 0]], X[sn[:, 1]]
+    along_x = (np.abs(b[:, 0] - a[:, 0]) > 1e-9) & (np.abs(b[:, 1:] - a[:, 1:]).max(axis=1) < 1e-9)
+    own = 1.0 + eps * (1.0 + 0.5 * (a[:, 1] + b[:, 1]))
+    x = X.copy()
+    x[:, 0] = X[:, 0] * (1.0 + eps * (1.0 + X[:, 1]))
+
+    def want(alive):
+        out = np.zeros(len(sn))
+        for t in np.nonzero(along_x & br & alive)[0]:
+            m = mem[off[t]:off[t + 1]]
+            m = m[br[m] & alive[m]]
+            out[t] = own[m].mean()
+        return out
+
+    alive = np.ones(len(sn), bool)
+    got = _read(sim, x)
+    check = along_x & br
+    assert np.abs(got[check] - want(alive)[check]).max() < 1e-12
+    sizes = np.diff(off) * check
+    s = int(np.argmax(sizes))
+    members = mem[off[s]:off[s + 1]]
+    assert (br[members] & (members != s)).sum() >= 4
+    sim.break_springs(np.array([s]))
+    sim.mech.clear_springs(np.array([s]))
+    after = sim.mech.ratio() * sim.state.dev["spring_threshold"].to_numpy()
+    alive[s] = False
+    expect = want(alive)
+    assert after[s] == 0.0
+    assert np.abs(after[check & alive] - expect[check & alive]).max() < 1e-12
+    moved = members[(members != s) & br[members]]
+    assert np.any(np.abs(after[moved] - got[moved]) > 1e-9)  # s left its members' bands
+
+
+def test_a_band_bounds_the_crack_tip_concentration_faster():
+    """The tip test above with ``drying.gauge_band = 0.2`` (half the gauge): the reading
+    across the tip is averaged over 0.4 cm as along it, so it moves by little under
+    refinement (measured 1.892 / 1.996 / 1.956: at most 6 % a halving asserted, against the
+    line gauge's 24 % and 10 %)."""
+    orig = globals()["with_changes"]
+
+    def banded(base, **kw):
+        return orig(base, **{**kw, "drying.gauge_band": 0.2})
+    globals()["with_changes"] = banded
+    try:
+        got = [_tip_concentration(h, "gauge") for h in (0.25, 0.125, 0.0625)]
+    finally:
+        globals()["with_changes"] = orig
+    assert abs(got[1] / got[0] - 1.0) <= 0.06 and abs(got[2] / got[1] - 1.0) <= 0.06
+    assert all(g > 1.5 for g in got)
+
+
+def test_a_band_runs_frames_store_the_solvers_criterion(tmp_path):
+    """A band's mean is not recomputed from a frame's arrays: the snapshot stores the solver's
+    ``spring_ratio``, which the compact frame keeps (float16) and the export reads."""
+    from tacrack import recorder
+    from tacrack.export import load_snapshot
+    cfg = with_changes(TINY, size=(1.5, 1.5, 1.5), cell_size=0.125, hours=13.0,
+                       **{"drying.threshold_scaling": "gauge", "drying.gauge_fit": "exact",
+                          "drying.gauge_band": 0.2})
+    sim = Simulation(cfg, out_dir=tmp_path / "run")
+    sim.run()
+    want = sim.mech.ratio()
+    last = sorted((tmp_path / "run" / "snapshots").glob("*.npz"))[-1]
+    full = recorder.read_frame(last)
+    assert np.array_equal(full["spring_ratio"], want)
+    back = recorder.expand_snapshot(recorder.compact_snapshot(full))
+    assert np.all(np.abs(back["spring_ratio"] - want) <= 2.0 ** -11 * np.abs(want) + 1e-12)
+    assert np.abs(load_snapshot(last, sim.lattice).spring_ratio - want).max() == 0.0
+    # the gauge alone, the negative control: another number than the band's
+    alone = {k: full[k] for k in full if k != "spring_ratio"}
+    assert np.abs(recorder.compact_snapshot(alone)["spring_ratio"] - want).max() > 1e-3
+
+
+def test_gauge_band_belongs_to_the_gauge_threshold():
+    with pytest.raises(ConfigError, match="gauge_band"):
+        with_changes(TINY, **{"drying.gauge_band": 0.2}).validate()

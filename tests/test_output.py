@@ -349,6 +349,10 @@ RESUME_CASES = [
     ("exact gauge", with_changes(TINY, size=(2.0, 2.0, 2.0), cell_size=0.25, hours=16.0,
                                  **{"drying.threshold_scaling": "gauge",
                                     "drying.gauge_fit": "exact"}), 12.0),
+    # the criterion a band's mean (not state: remade from the lattice and the last geometry)
+    ("gauge band", with_changes(TINY, size=(2.0, 2.0, 2.0), cell_size=0.25, hours=16.0,
+                                **{"drying.threshold_scaling": "gauge", "drying.gauge_fit": "exact",
+                                   "drying.gauge_band": 0.25}), 12.0),
 ]
 
 

@@ -205,6 +205,68 @@ def chains_through(offsets, members, springs) -> np.ndarray:
 
 # --- the cohesive spring (drying.threshold_scaling = 'cohesive') --------------------------
 
+def band_companions(x_rest: np.ndarray, spring_nodes: np.ndarray, node_depth: np.ndarray,
+                    cell_size: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The springs whose gauge stretches a spring's criterion averages (``drying.gauge_band``):
+    for spring s, every spring parallel to it whose middle lies in s's cross-section (the
+    plane through s's middle across it), within ``radius`` of s's middle, at the same depth
+    below the drying faces (the mean of its nodes' ``node_depth``, to 1e-6 h) -- s itself
+    included. On a lattice whose springs' middles lie on the half-cell grid (every lattice
+    ``build_box`` and the shape builders make), found by looking the grid offsets up, not
+    by pairs. Returns (offsets (S + 1,), members) as int32 CSR, each row sorted."""
+    x = np.asarray(x_rest, np.float64)
+    sn = np.asarray(spring_nodes, np.int64)
+    ns = len(sn)
+    h = float(cell_size)
+    e = x[sn[:, 1]] - x[sn[:, 0]]
+    d = e / np.linalg.norm(e, axis=1)[:, None]
+    # direction classes, sign-free: the first clearly non-zero component made positive
+    first = np.argmax(np.abs(d) > 1e-6, axis=1)
+    sign = np.sign(d[np.arange(ns), first])
+    dc = np.rint(d * sign[:, None] * 1e6).astype(np.int64)
+    _, cls = np.unique(dc, axis=0, return_inverse=True)
+    cls = cls.ravel()
+    mid = 0.5 * (x[sn[:, 0]] + x[sn[:, 1]])
+    q = np.rint(2.0 * (mid - mid.min(axis=0)) / h).astype(np.int64)  # half cells
+    if np.abs(q * 0.5 * h + mid.min(axis=0) - mid).max() > 1e-6 * h:
+        raise ValueError("band_companions needs springs whose middles lie on the half-cell grid")
+    depth = np.asarray(node_depth, np.float64)
+    sd = 0.5 * (depth[sn[:, 0]] + depth[sn[:, 1]])
+    r = int(np.floor(2.0 * radius / h + 1e-9))
+    span = q.max(axis=0) + 2 * r + 3
+    def key(c, qq):
+        return ((c * span[0] + qq[:, 0] + r + 1) * span[1] + qq[:, 1] + r + 1) * span[2] + qq[:, 2] + r + 1
+    keys = key(cls, q)
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    grid = np.arange(-r, r + 1)
+    offs = np.stack(np.meshgrid(grid, grid, grid, indexing="ij"), axis=-1).reshape(-1, 3)
+    offs = offs[(offs * offs).sum(axis=1) * (0.5 * h) ** 2 <= radius * radius + 1e-12 * h * h]
+    rows, cols = [np.arange(ns)], [np.arange(ns)]
+    for c in range(cls.max() + 1):
+        mine = np.nonzero(cls == c)[0]
+        dirc = d[mine[0]]
+        for o in offs:
+            if not o.any() or abs(float(o @ dirc)) > 1e-9:  # s itself; out of the cross-section
+                continue
+            k = key(np.full(len(mine), c), q[mine] + o)
+            at = np.minimum(np.searchsorted(sorted_keys, k), ns - 1)
+            hit = sorted_keys[at] == k
+            other = order[at[hit]]
+            same = mine[hit]
+            deep = np.abs(sd[other] - sd[same]) <= 1e-6 * h
+            both_inf = np.isinf(sd[other]) & np.isinf(sd[same])
+            keep = deep | both_inf
+            rows.append(same[keep])
+            cols.append(other[keep])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    srt = np.lexsort((cols, rows))
+    rows, cols = rows[srt], cols[srt]
+    offsets = np.zeros(ns + 1, np.int64)
+    np.add.at(offsets, rows + 1, 1)
+    return np.cumsum(offsets).astype(np.int32), cols.astype(np.int32)
+
+
 def teeth_tables(ductility: float, teeth: int) -> tuple[np.ndarray, np.ndarray]:
     """The saw-tooth of a linearly softening spring (sequentially linear analysis: Rots et
     al., 2008, and the lattice models built on it). Strains are in units of the spring's

@@ -203,6 +203,34 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
                          spring_ratio)
 
 
+@ti.kernel
+def band_raw(spring_ratio: nd, spring_threshold: nd, raw: nd):
+    """``drying.gauge_band``: each spring's own gauge stretch over its natural length,
+    ratio x threshold, from what ``spring_geometry`` left (0 where the spring cannot break
+    or is dead: those are left out of every band)."""
+    for s in spring_ratio:
+        raw[s] = spring_ratio[s] * spring_threshold[s]
+
+
+@ti.kernel
+def band_average(raw: nd, spring_threshold: nd, band_offset: nd, band_member: nd,
+                 spring_ratio: nd):
+    """``drying.gauge_band``: a spring's criterion, the mean of ``raw`` over its band's
+    members that report one (alive, breakable; ``fracture.band_companions``), over its own
+    threshold; 0 where its own raw is 0 (dead, or it cannot break)."""
+    for s in spring_ratio:
+        out = 0.0
+        if raw[s] > 0.0:
+            total, count = 0.0, 0
+            for k in range(band_offset[s], band_offset[s + 1]):
+                v = raw[band_member[k]]
+                if v > 0.0:
+                    total += v
+                    count += 1
+            out = total / count / spring_threshold[s]
+        spring_ratio[s] = out
+
+
 @ti.func
 def _dead_spring(s, spring_dir: ti.template(), spring_tension: ti.template(),
                  spring_ha: ti.template(), spring_hb: ti.template(),

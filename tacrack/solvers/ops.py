@@ -21,6 +21,13 @@ from tacrack.solvers import graphs
 from tacrack.state import State
 
 
+def _from(a: np.ndarray):
+    """A Taichi ndarray holding a copy of the int32 numpy array ``a``."""
+    arr = ti.ndarray(ti.i32, shape=a.shape)
+    arr.from_numpy(np.ascontiguousarray(a, dtype=np.int32))
+    return arr
+
+
 def _vec(n):
     return ti.Vector.ndarray(3, ti.f64, shape=n)
 
@@ -73,6 +80,15 @@ class Mechanics:
         """each friction anchor's stiffness for the tangent, as the last ``forces`` found it
         (the anchor's own, or the secant of one whose bond slips)"""
         self.anchor_k_eff.from_numpy(np.asarray(model.node_anchor_k, dtype=np.float64))
+        self._band = None
+        """``drying.gauge_band`` > 0: (offsets, members, raw stretches) of the springs' bands
+        (``fracture.band_companions``), the criterion averaged after every geometry pass"""
+        band = model.config.drying.gauge_band
+        if band > 0:
+            from tacrack.physics.fracture import band_companions
+            off, mem = band_companions(model.x_rest, model.lattice.spring_nodes,
+                                       model.node_depth, model.lattice.cell_size, band)
+            self._band = (_from(off), _from(mem), ti.ndarray(ti.f64, shape=s))
         self._no_moisture = None
         self._no_gauge = None
         self._no_teeth = None
@@ -169,6 +185,10 @@ class Mechanics:
                       self.spring_dir, self.spring_tension, self.spring_ha, self.spring_hb,
                       self.spring_energy, self.spring_ratio, int(clamp), *self._gauge_args(),
                       *self._teeth_args())
+        if self._band is not None:
+            off, mem, raw = self._band
+            graphs.launch(K.band_raw, self.spring_ratio, d["spring_threshold"], raw)
+            graphs.launch(K.band_average, raw, d["spring_threshold"], off, mem, self.spring_ratio)
 
     def clear_springs(self, springs: np.ndarray):
         """Set the geometry of dead springs as ``geometry`` would (zeros), at those alone."""
@@ -180,6 +200,12 @@ class Mechanics:
         K.clear_springs(np.ascontiguousarray(springs, dtype=np.int32), self.spring_dir,
                         self.spring_tension, self.spring_ha, self.spring_hb, self.spring_energy,
                         self.spring_ratio)
+        if self._band is not None:  # the bands that held the dead springs: without them
+            off, mem, raw = self._band
+            K.clear_springs(np.ascontiguousarray(springs, dtype=np.int32), self.spring_dir,
+                            self.spring_tension, self.spring_ha, self.spring_hb,
+                            self.spring_energy, raw)
+            K.band_average(raw, self.state.dev["spring_threshold"], off, mem, self.spring_ratio)
 
     def clamp_tangent(self):
         """The PSD tangent (``geometry(clamp=True)``) from the exact one the last ``geometry``
