@@ -159,6 +159,11 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
         spring_rest0=up(lattice.spring_rest_length), spring_spread=up(spread),
         spring_weight=up(weight), spring_breakable=up(breakable.astype(np.int32), ti.i32),
         tooth_strain=up(tooth_strain), tooth_stiffness=up(tooth_stiffness))
+    depth = node_depth(x0, h, skin)
+    if config.drying.gauge_band > 0:  # the criterion's bands: fixed geometry, made once
+        from tacrack.physics.fracture import band_companions
+        band_off, band_mem = band_companions(x0, sn, depth, h, config.drying.gauge_band)
+        dev.band_offset, dev.band_member = up(band_off, ti.i32), up(band_mem, ti.i32)
     return Model(
         lattice=lattice, config=config, h_scale=h / clay.stiffness_reference_cell,
         t_limit=clay.limit_time(), threshold_gain=threshold_gain(config, h),
@@ -169,5 +174,5 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
         x_rest=x0, node_on_table=on_table, node_anchor_k=anchor_k,
         node_anchor_cap=anchor_cap, held0=held,
         spring_breakable=breakable, spring_spread=spread, spring_weight=weight,
-        face_dries=dries, node_depth=node_depth(x0, h, skin), tooth_strain=tooth_strain,
+        face_dries=dries, node_depth=depth, tooth_strain=tooth_strain,
         tooth_stiffness=tooth_stiffness, csr=(off, nbr, spr), dev=dev)

@@ -203,7 +203,7 @@ def chains_through(offsets, members, springs) -> np.ndarray:
     return np.unique(owner[np.isin(members, springs)])
 
 
-# --- the cohesive spring (drying.threshold_scaling = 'cohesive') --------------------------
+# --- the band across a gauge (drying.gauge_band) -------------------------------------------
 
 def band_companions(x_rest: np.ndarray, spring_nodes: np.ndarray, node_depth: np.ndarray,
                     cell_size: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
@@ -234,8 +234,11 @@ def band_companions(x_rest: np.ndarray, spring_nodes: np.ndarray, node_depth: np
     sd = 0.5 * (depth[sn[:, 0]] + depth[sn[:, 1]])
     r = int(np.floor(2.0 * radius / h + 1e-9))
     span = q.max(axis=0) + 2 * r + 3
-    def key(c, qq):
-        return ((c * span[0] + qq[:, 0] + r + 1) * span[1] + qq[:, 1] + r + 1) * span[2] + qq[:, 2] + r + 1
+
+    def key(c, qq):  # one int64 per (class, half-cell position), offsets of -r..r kept positive
+        qq = qq + r + 1
+        return ((c * span[0] + qq[:, 0]) * span[1] + qq[:, 1]) * span[2] + qq[:, 2]
+
     keys = key(cls, q)
     order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
@@ -266,6 +269,9 @@ def band_companions(x_rest: np.ndarray, spring_nodes: np.ndarray, node_depth: np
     np.add.at(offsets, rows + 1, 1)
     return np.cumsum(offsets).astype(np.int32), cols.astype(np.int32)
 
+
+
+# --- the cohesive spring (drying.threshold_scaling = 'cohesive') --------------------------
 
 def teeth_tables(ductility: float, teeth: int) -> tuple[np.ndarray, np.ndarray]:
     """The saw-tooth of a linearly softening spring (sequentially linear analysis: Rots et

@@ -213,6 +213,13 @@ def band_raw(spring_ratio: nd, spring_threshold: nd, raw: nd):
 
 
 @ti.kernel
+def band_drop(idx: nd, raw: nd):
+    """``drying.gauge_band``: the springs idx (just broken) leave every band."""
+    for t in idx:
+        raw[idx[t]] = 0.0
+
+
+@ti.kernel
 def band_average(raw: nd, spring_threshold: nd, band_offset: nd, band_member: nd,
                  spring_ratio: nd):
     """``drying.gauge_band``: a spring's criterion, the mean of ``raw`` over its band's

@@ -21,13 +21,6 @@ from tacrack.solvers import graphs
 from tacrack.state import State
 
 
-def _from(a: np.ndarray):
-    """A Taichi ndarray holding a copy of the int32 numpy array ``a``."""
-    arr = ti.ndarray(ti.i32, shape=a.shape)
-    arr.from_numpy(np.ascontiguousarray(a, dtype=np.int32))
-    return arr
-
-
 def _vec(n):
     return ti.Vector.ndarray(3, ti.f64, shape=n)
 
@@ -81,14 +74,12 @@ class Mechanics:
         (the anchor's own, or the secant of one whose bond slips)"""
         self.anchor_k_eff.from_numpy(np.asarray(model.node_anchor_k, dtype=np.float64))
         self._band = None
-        """``drying.gauge_band`` > 0: (offsets, members, raw stretches) of the springs' bands
-        (``fracture.band_companions``), the criterion averaged after every geometry pass"""
-        band = model.config.drying.gauge_band
-        if band > 0:
-            from tacrack.physics.fracture import band_companions
-            off, mem = band_companions(model.x_rest, model.lattice.spring_nodes,
-                                       model.node_depth, model.lattice.cell_size, band)
-            self._band = (_from(off), _from(mem), ti.ndarray(ti.f64, shape=s))
+        """``drying.gauge_band`` > 0: (offsets, members) of the springs' bands (the model's,
+        ``fracture.band_companions``) and each spring's own gauge stretch: the criterion is
+        averaged after every geometry pass"""
+        if hasattr(model.dev, "band_offset"):
+            self._band = (model.dev.band_offset, model.dev.band_member,
+                          ti.ndarray(ti.f64, shape=s))
         self._no_moisture = None
         self._no_gauge = None
         self._no_teeth = None
@@ -202,9 +193,7 @@ class Mechanics:
                         self.spring_ratio)
         if self._band is not None:  # the bands that held the dead springs: without them
             off, mem, raw = self._band
-            K.clear_springs(np.ascontiguousarray(springs, dtype=np.int32), self.spring_dir,
-                            self.spring_tension, self.spring_ha, self.spring_hb,
-                            self.spring_energy, raw)
+            K.band_drop(np.ascontiguousarray(springs, dtype=np.int32), raw)
             K.band_average(raw, self.state.dev["spring_threshold"], off, mem, self.spring_ratio)
 
     def clamp_tangent(self):
