@@ -47,6 +47,22 @@ def face_masks(x_rest, spring_nodes, inset: float):
     return out
 
 
+def raised(cfg):
+    """``cfg`` with every spring's critical stretch C raised by ``RAISE``."""
+    from tacrack.scenes import with_changes
+    return with_changes(cfg, **{"clay.elongation_offset": cfg.clay.elongation_offset + RAISE})
+
+
+def load_over_strength(sim):
+    """(S,) each spring's criterion over the threshold it would have without the raise, at
+    the positions now (a run of ``raised(cfg)``): its threshold is 1 + (C - 1) (1 + xi) g,
+    raised by RAISE (1 + xi) g."""
+    model = sim.model
+    sim.mech.geometry()
+    thr = sim.state.dev["spring_threshold"].to_numpy()
+    return sim.mech.ratio() * thr / (thr - RAISE * (1.0 + model.spring_spread) * model.threshold_gain)
+
+
 def _common_step(hours) -> float:
     """The longest frame interval whose multiples hit every hour asked for (to 1e-3 h)."""
     return math.gcd(*(round(t * 1000) for t in hours)) / 1000.0
@@ -82,16 +98,14 @@ def main(argv=None) -> int:
         if cfg.drying.threshold_scaling == "cohesive":
             raise ConfigError("the cohesive threshold softens springs on their way to breaking; "
                               "this diagnostic reads the load of unbroken, unsoftened springs")
-        cfg = with_changes(cfg, cell_size=cfg.size[0] / args.cells, hours=hours[-1],
-                           frame_every_h=_common_step(hours),
-                           **{"clay.elongation_offset": cfg.clay.elongation_offset + RAISE})
+        cfg = raised(with_changes(cfg, cell_size=cfg.size[0] / args.cells, hours=hours[-1],
+                                  frame_every_h=_common_step(hours)))
     except (ConfigError, ValueError, TypeError) as exc:
         print(f"face_load: {exc}", file=sys.stderr)
         return 2
     sim = Simulation(cfg)
     model = sim.model
     masks = face_masks(model.x_rest, sim.lattice.spring_nodes, args.inset)
-    raised = RAISE * (1.0 + model.spring_spread) * model.threshold_gain
     print(f"cube {args.cells}^3 (h = {cfg.cell_size:.4f} cm), {sim.lattice.spring_count} springs; "
           f"criterion over strength, springs > {args.inset:g} cm from the edges: "
           "median / 99th percentile / largest")
@@ -101,9 +115,7 @@ def main(argv=None) -> int:
         t = round(sim.t, 6)
         if t not in hours:
             return
-        sim.mech.geometry()
-        thr = sim.state.dev["spring_threshold"].to_numpy()
-        load = sim.mech.ratio() * thr / (thr - raised)
+        load = load_over_strength(sim)
         cells = []
         for _, m in masks:
             q = load[m]
