@@ -98,6 +98,11 @@ def main(argv=None) -> int:
         if cfg.drying.threshold_scaling == "cohesive":
             raise ConfigError("the cohesive threshold softens springs on their way to breaking; "
                               "this diagnostic reads the load of unbroken, unsoftened springs")
+        step = cfg.solver.drying_step_h
+        off = [t for t in hours if abs(t / step - round(t / step)) > 1e-6]
+        if off:  # the run's clock visits only multiples of its step
+            raise ConfigError(f"--hours must be multiples of the drying step ({step:g} h), "
+                              f"got {', '.join(f'{t:g}' for t in off)}")
         cfg = raised(with_changes(cfg, cell_size=cfg.size[0] / args.cells, hours=hours[-1],
                                   frame_every_h=_common_step(hours)))
     except (ConfigError, ValueError, TypeError) as exc:
