@@ -270,7 +270,6 @@ def band_companions(x_rest: np.ndarray, spring_nodes: np.ndarray, node_depth: np
     return np.cumsum(offsets).astype(np.int32), cols.astype(np.int32)
 
 
-
 # --- the cohesive spring (drying.threshold_scaling = 'cohesive') --------------------------
 
 def teeth_tables(ductility: float, teeth: int) -> tuple[np.ndarray, np.ndarray]:

@@ -188,12 +188,12 @@ class Mechanics:
         self._entries_stale = True
         # a numpy array straight in (Taichi reads it in place): a Taichi ndarray made per
         # break cost ~1 ms to allocate and free, 578 times in a 32-cube's run
-        K.clear_springs(np.ascontiguousarray(springs, dtype=np.int32), self.spring_dir,
-                        self.spring_tension, self.spring_ha, self.spring_hb, self.spring_energy,
-                        self.spring_ratio)
+        idx = np.ascontiguousarray(springs, dtype=np.int32)
+        K.clear_springs(idx, self.spring_dir, self.spring_tension, self.spring_ha,
+                        self.spring_hb, self.spring_energy, self.spring_ratio)
         if self._band is not None:  # the bands that held the dead springs: without them
             off, mem, raw = self._band
-            K.band_drop(np.ascontiguousarray(springs, dtype=np.int32), raw)
+            K.band_drop(idx, raw)
             K.band_average(raw, self.state.dev["spring_threshold"], off, mem, self.spring_ratio)
 
     def clamp_tangent(self):
