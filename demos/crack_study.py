@@ -6,6 +6,7 @@ appends it to OUT/results.jsonl).
     python demos/crack_study.py cube MODEL SCALING N [HOURS] [POLICY] [RADIUS] [KEY=VALUE ...]
     python demos/crack_study.py stats FOLDER [FOLDER ...]        # face statistics of saved runs
     python demos/crack_study.py map OUT.png FOLDER [FOLDER ...]  # top-face crack traces, last frame
+    python demos/crack_study.py net OUT.png HOURS FOLDER [FOLDER ...]  # a box's free faces unfolded
 
 MODEL: surface | diffusion; SCALING: fixed | energy | gauge | cohesive. Runs go to OUT = out/study
 (set TACRACK_STUDY_OUT to change it).
@@ -35,7 +36,7 @@ def stats(folder) -> dict:
     """{time_h: face statistics} of a run folder's snapshots (top face, mean of the sides,
     deepest crack below the drying faces)."""
     from tacrack.analysis import (box_face_stats, cracked_area_fraction, deepest_crack,
-                                  face_stats, open_fraction)
+                                  face_stats, open_fraction, surface_cracks)
     from tacrack.recorder import read_frame
     lat = np.load(Path(folder) / "lattice.npz")
     xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
@@ -51,7 +52,14 @@ def stats(folder) -> dict:
         natural = rest0 * (z["spring_ratio_a"] if "spring_ratio_a" in z else 1.0)
         opened = open_fraction(xr, np.asarray(z["node_position"], dtype=np.float64), sn, broken,
                                natural, h, 2, hi[2])
+        # cracks over the edges and across the faces, on pixels of MERGE_CM (of the cell where
+        # that is coarser: finer pixels would break a crack into dots)
+        sc = surface_cracks(xr, sn, broken, h, pixel_cm=max(MERGE_CM, h))
         out[t] = dict(broken=int(broken.sum()), **box_face_stats(xr, sn, broken, h),
+                      top_edge_crossings=sc.top_edge_crossings,
+                      vertical_edge_crossings=sc.vertical_edge_crossings,
+                      top_edge_crossed=sc.top_edge_crossed, top_spans=sc.top_spans,
+                      side_spans=sc.side_spans,
                       top_spacing_merged=merged.spacing_cm, top_open=opened,
                       top_cracked_px=cracked_area_fraction(xr, sn, broken, h, 2, hi[2],
                                                            pixel_cm=MERGE_CM),
@@ -86,6 +94,41 @@ def crack_map(out_png, folders):
         ax.set_ylim(xr[:, 1].min(), xr[:, 1].max())
         ax.set_aspect("equal")
         ax.set_title(f"{Path(d).name}\nh = {h:g} cm, {float(z['time_h']):g} h", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=90)
+    plt.close(fig)
+
+
+def surface_net_figure(out_png, hours, folders):
+    """Each run's free faces unfolded (``analysis.surface_net``: the top in the middle, the
+    sides folded out from its edges) at ``hours`` ("last": the last frame), one panel per
+    run, cracked pixels of MERGE_CM (or of the cell, where coarser) in black."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from tacrack.analysis import surface_net
+    from tacrack.recorder import read_frame
+    fig, axes = plt.subplots(1, len(folders), figsize=(3.6 * len(folders), 3.9), squeeze=False)
+    for ax, d in zip(axes[0], folders):
+        lat = np.load(Path(d) / "lattice.npz")
+        xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
+        frames = sorted(glob.glob(str(Path(d) / "snapshots" / "*.npz")))
+        z = None
+        for p in (frames[-1:] if hours == "last" else frames):
+            z = read_frame(p)
+            if hours == "last" or abs(float(z["time_h"]) - float(hours)) < 1e-6:
+                break
+        else:
+            raise SystemExit(f"crack_study: {d} has no frame at {hours} h")
+        broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
+        px = max(MERGE_CM, h)
+        net = surface_net(xr, sn, broken, h, pixel_cm=px)
+        shown = np.where(np.isnan(net), 0.35, 1.0 - net)
+        ax.imshow(shown.T, origin="lower", cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(f"{Path(d).name}\nh = {h:.3g} cm, {float(z['time_h']):g} h, pixels {px:g} cm",
+                     fontsize=7)
     fig.tight_layout()
     fig.savefig(out_png, dpi=90)
     plt.close(fig)
@@ -175,6 +218,12 @@ def main(argv=None) -> int:
         return 0
     if cmd == "map":
         crack_map(args[0], args[1:])
+        return 0
+    if cmd == "net":
+        if len(args) < 3:
+            print("crack_study: net needs OUT.png HOURS FOLDER [FOLDER ...]", file=sys.stderr)
+            return 2
+        surface_net_figure(args[0], args[1], args[2:])
         return 0
     import taichi as ti
     ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)

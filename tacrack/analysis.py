@@ -227,6 +227,31 @@ def open_fraction(x_rest: np.ndarray, x: np.ndarray, spring_nodes: np.ndarray,
     return float(opening.sum() / (along.sum() * cell_size))
 
 
+def _face_pixels(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
+                 cell_size: float, axis: int, value: float, pixel_cm: float):
+    """The pixel map of ``cracked_area_fraction``: (marked, ext, (u, v)), ``marked[i, j]``
+    true where the middle of a broken spring lying in the plane face x[axis] = value falls in
+    pixel (i, j) along the face's axes (u, v) (u < v), counted from the face's lower corner;
+    ``ext`` the face's extent along (u, v). None where no spring lies in the face."""
+    tol = 1e-6 * cell_size
+    on = np.abs(x_rest[:, axis] - value) < tol
+    a, b = spring_nodes[:, 0], spring_nodes[:, 1]
+    in_face = on[a] & on[b]
+    if not in_face.any():
+        return None
+    u, v = (ax for ax in range(3) if ax != axis)
+    face = x_rest[on]
+    lo = face[:, [u, v]].min(0)
+    ext = face[:, [u, v]].max(0) - lo
+    counts = np.maximum(1, np.ceil(ext / pixel_cm - 1e-9).astype(np.int64))
+    cut = in_face & broken
+    mid = 0.5 * (x_rest[a[cut]] + x_rest[b[cut]])[:, [u, v]] - lo
+    idx = np.minimum(np.floor(mid / pixel_cm + 1e-9).astype(np.int64), counts - 1)
+    marked = np.zeros(counts, dtype=bool)
+    marked[idx[:, 0], idx[:, 1]] = True
+    return marked, ext, (u, v)
+
+
 def cracked_area_fraction(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
                           cell_size: float, axis: int, value: float,
                           pixel_cm: float = 0.25) -> float:
@@ -241,26 +266,174 @@ def cracked_area_fraction(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: 
     cuts narrower than a pixel is one cracked strip, as a photograph at that resolution
     shows it. The pixels cover the face's bounding rectangle (a rectangular face: the face
     itself; any other shape counts its rectangle's corners as uncracked area)."""
-    tol = 1e-6 * cell_size
-    on = np.abs(x_rest[:, axis] - value) < tol
-    a, b = spring_nodes[:, 0], spring_nodes[:, 1]
-    in_face = on[a] & on[b]
-    if not in_face.any():
+    found = _face_pixels(x_rest, spring_nodes, broken, cell_size, axis, value, pixel_cm)
+    if found is None:
         return 0.0
-    u, v = (ax for ax in range(3) if ax != axis)
-    face = x_rest[on]
-    lo = face[:, [u, v]].min(0)
-    ext = face[:, [u, v]].max(0) - lo
-    counts = np.maximum(1, np.ceil(ext / pixel_cm - 1e-9).astype(np.int64))
-    cut = in_face & broken
-    mid = 0.5 * (x_rest[a[cut]] + x_rest[b[cut]])[:, [u, v]] - lo
-    idx = np.minimum(np.floor(mid / pixel_cm + 1e-9).astype(np.int64), counts - 1)
-    marked = np.zeros(counts, dtype=bool)
-    marked[idx[:, 0], idx[:, 1]] = True
+    marked, ext, _ = found
     # pixel sides along each axis (the last one cut short to the face's edge)
-    sides = [np.minimum(pixel_cm, e - pixel_cm * np.arange(c)) for e, c in zip(ext, counts)]
+    sides = [np.minimum(pixel_cm, e - pixel_cm * np.arange(c)) for e, c in zip(ext, marked.shape)]
     area = np.outer(sides[0], sides[1])
     return float(area[marked].sum() / area.sum())
+
+
+@dataclass(frozen=True)
+class SurfaceCracks:
+    """The crack network on a box's free faces (the top and the four sides), read on pixel
+    maps of a fixed physical side (``_face_pixels``, as ``cracked_area_fraction``): the
+    paper's "cracks run across faces, over the edges from one face to the next" (MODEL.md
+    section 7) as counts that do not change with the lattice for a pattern that does not."""
+    top_edge_crossings: int
+    """cracks that run over one of the four top edges, from the top face onto a side"""
+    vertical_edge_crossings: int
+    """cracks that run over one of the four vertical edges, from one side onto the next"""
+    top_edge_spacing_cm: float
+    """the four top edges' length over their crossings (inf without one): the mean spacing
+    of the cracks that run over them"""
+    top_spans: int
+    """cracks across the top face: its 8-connected groups of cracked pixels that touch two
+    opposite edges of it and pass through its middle (the central square, farther than a
+    quarter of the side from every edge; a band along one edge touches the two edges
+    across its ends, but not the middle)"""
+    side_spans: int
+    """the same on the four sides together (either pair of opposite edges: a crack from the
+    foot to the top edge, or from one vertical edge to the other, through the middle)"""
+    top_edge_crossed: float
+    """the fraction of the top edges' pixels at which a crack crosses them: where cracks are
+    dense, neighbouring crossings merge into one run, and this keeps their extent"""
+    per_edge: tuple
+    """crossings per edge: the four top edges (x-, x+, y-, y+ side), then the vertical edges
+    at (x-, y-), (x-, y+), (x+, y-), (x+, y+)"""
+
+
+def _runs(flags: np.ndarray) -> int:
+    """Runs of consecutive true values."""
+    f = np.asarray(flags, dtype=bool)
+    return int(f[0]) + int((f[1:] & ~f[:-1]).sum()) if len(f) else 0
+
+
+def _reaches(grid: np.ndarray, s: int, depth: int) -> bool:
+    """Whether cracked pixels lead from the edge row's pixel ``grid[s, 0]`` to row ``depth``
+    (8-connected) inside the window of columns s - depth .. s + depth: a crack that leaves
+    the edge at s and goes at least ``depth`` rows into the face there, not a band along the
+    edge that some crack elsewhere joins."""
+    if not grid[s, 0]:
+        return False
+    n = grid.shape[0]
+    lo, hi = max(0, s - depth), min(n, s + depth + 1)
+    seen = {(s, 0)}
+    stack = [(s, 0)]
+    while stack:
+        i, r = stack.pop()
+        if r == depth:
+            return True
+        for di in (-1, 0, 1):
+            for dr in (-1, 0, 1):
+                ii, rr = i + di, r + dr
+                if lo <= ii < hi and 0 <= rr <= depth and (ii, rr) not in seen and grid[ii, rr]:
+                    seen.add((ii, rr))
+                    stack.append((ii, rr))
+    return False
+
+
+def surface_cracks(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
+                   cell_size: float, pixel_cm: float = 0.25,
+                   reach_cm: float = 0.5) -> SurfaceCracks:
+    """Cracks over the edges and across the faces of a box body (``SurfaceCracks``).
+
+    Each free face is read as a pixel map (side ``pixel_cm``; a pixel is cracked when the
+    middle of a broken spring lying in the face falls in it; a spring on an edge lies in
+    both faces). A crack crosses the edge between two faces at a pixel s along it when, on
+    each face, cracked pixels lead from the edge's pixel at s (on the second face: at s - 1,
+    s or s + 1, for a crack that crosses the edge aslant) to the pixel whose centre is at
+    least ``reach_cm`` from the edge, inside a window of that depth either side of s (so a
+    notch in the edge, or a band along it, is not a crossing); neighbouring crossing pixels
+    are one crack. The pixels must not be finer than the cell (``pixel_cm >= cell_size``):
+    the middles of the springs a crack cuts lie up to a cell apart, and finer pixels would
+    break one crack into dots."""
+    if pixel_cm < cell_size * (1 - 1e-9):
+        raise ValueError(f"pixel_cm ({pixel_cm:g}) must be at least the cell size "
+                         f"({cell_size:g}): finer pixels break a crack into dots")
+    lo, hi = x_rest.min(axis=0), x_rest.max(axis=0)
+    depth = max(1, int(math.ceil(reach_cm / pixel_cm - 0.5 - 1e-9)))
+    faces = {(2, 1): hi[2], (0, 0): lo[0], (0, 1): hi[0], (1, 0): lo[1], (1, 1): hi[1]}
+    maps = {}
+    for key, value in faces.items():
+        found = _face_pixels(x_rest, spring_nodes, broken, cell_size, key[0], value, pixel_cm)
+        if found is None:
+            raise ValueError("surface_cracks needs a box body: a face has no springs")
+        maps[key] = found
+
+    def oriented(face, other):
+        """The face's map as grid[s, r]: s along the edge it shares with ``other`` (the
+        axis neither face is normal to), r the row counted from that edge."""
+        marked, _, (u, v) = maps[face]
+        axis, side = other
+        g = marked if u != axis else marked.T  # now rows run along the edge axis
+        return g[:, ::-1] if side == 1 else g
+
+    def crossed(f1, f2):
+        """Per pixel along the edge of f1 and f2: whether a crack crosses it there."""
+        g1, g2 = oriented(f1, f2), oriented(f2, f1)
+        n = min(g1.shape[0], g2.shape[0])
+        if g1.shape[1] <= depth or g2.shape[1] <= depth:
+            return np.zeros(n, dtype=bool)
+        c1 = np.array([_reaches(g1, s, depth) for s in range(n)])
+        c2 = np.array([_reaches(g2, s, depth) for s in range(n)])
+        near2 = c2.copy()
+        near2[1:] |= c2[:-1]
+        near2[:-1] |= c2[1:]
+        return c1 & near2
+
+    sides = [(0, 0), (0, 1), (1, 0), (1, 1)]
+    top_cut = [crossed((2, 1), f) for f in sides]
+    top = [_runs(c) for c in top_cut]
+    vertical = [_runs(crossed((0, i), (1, j))) for i in (0, 1) for j in (0, 1)]
+
+    def spans(face):
+        marked, ext, _ = maps[face]
+        count = 0
+        for comp in _components_8(marked):
+            r, c = comp[:, 0], comp[:, 1]
+            centre = (comp + 0.5) * pixel_cm
+            middle = np.all((centre > 0.25 * ext) & (centre < 0.75 * ext), axis=1).any()
+            if middle and ((r.min() == 0 and r.max() == marked.shape[0] - 1)
+                           or (c.min() == 0 and c.max() == marked.shape[1] - 1)):
+                count += 1
+        return count
+
+    edge_length = 2 * ((hi[0] - lo[0]) + (hi[1] - lo[1]))
+    n_top = sum(top)
+    return SurfaceCracks(n_top, sum(vertical),
+                         float(edge_length / n_top) if n_top else math.inf,
+                         spans((2, 1)), sum(spans(f) for f in sides),
+                         float(np.concatenate(top_cut).mean()), tuple(top + vertical))
+
+
+def surface_net(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
+                cell_size: float, pixel_cm: float = 0.25) -> np.ndarray:
+    """The pixel maps of a box's free faces (``_face_pixels``) unfolded into its net: the
+    top face in the middle, each side folded out from the top edge it shares, so that a crack
+    that runs over a top edge runs on in the net without a break. An array [i, j] with i
+    along x and j along y (pixels of ``pixel_cm``; the sides' rows count down from the top
+    edge): 1 cracked, 0 intact, nan outside the net."""
+    lo, hi = x_rest.min(axis=0), x_rest.max(axis=0)
+
+    def face(axis, value):
+        return _face_pixels(x_rest, spring_nodes, broken, cell_size, axis, value,
+                            pixel_cm)[0].astype(float)
+
+    top = face(2, hi[2])                  # [x, y]
+    xm, xp = face(0, lo[0]), face(0, hi[0])  # [y, z]
+    ym, yp = face(1, lo[1]), face(1, hi[1])  # [x, z]
+    nx, ny = top.shape
+    nz = xm.shape[1]
+    net = np.full((nx + 2 * nz, ny + 2 * nz), np.nan)
+    net[nz:nz + nx, nz:nz + ny] = top
+    net[:nz, nz:nz + ny] = xm.T             # the x- side, its foot farthest out
+    net[nz + nx:, nz:nz + ny] = xp.T[::-1]
+    net[nz:nz + nx, :nz] = ym
+    net[nz:nz + nx, nz + ny:] = yp[:, ::-1]
+    return net
 
 
 def deepest_crack(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,

@@ -100,3 +100,103 @@ def test_top_middle_breaks_tell_cracks_across_the_face_from_cracks_along_its_edg
     c = cube_cracks(x, sn, edge_only, h)
     assert 0 < c.top_face_breaks < int(across.sum()) and c.top_middle_breaks == 0
     assert cube_cracks(x, sn, np.zeros(len(sn), dtype=bool), h).top_middle_breaks == 0
+
+
+BOX = (4.0, 4.0, 2.0)
+
+
+def _cuts(lat, face, plane, keep):
+    """Springs lying in the box face ``face`` (axis, value) whose ends lie on either side of
+    the plane (axis, position) and both satisfy ``keep(x)``: a crack drawn on that face."""
+    x, sn = lat.node_position, lat.spring_nodes
+    on = np.abs(x[:, face[0]] - face[1]) < 1e-9
+    side = x[:, plane[0]] > plane[1]
+    ok = keep(x)
+    return on[sn[:, 0]] & on[sn[:, 1]] & (side[sn[:, 0]] != side[sn[:, 1]]) \
+        & ok[sn[:, 0]] & ok[sn[:, 1]]
+
+
+@pytest.mark.parametrize("h", [0.25, 0.125, 0.0625])
+def test_surface_cracks_count_cracks_over_the_edges_at_every_h(h):
+    """Reference: the definition, on one pattern drawn on a 4 x 4 x 2 cm box and cut into
+    three lattices; the pattern does not change with h, so the counts must not. Drawn: a crack
+    across the top face along x = 1.3 cm that runs over both top edges y = 0 and y = 4 and
+    1 cm down those sides (two top-edge crossings; a crack across the top, touching two
+    opposite edges); a horizontal crack at z = 1.4 cm round the vertical edge (x = 0, y = 0),
+    1 cm into each face (one vertical-edge crossing); a crack rising from the foot to the top
+    edge on the x = 4 side at y = 2.7 that stops there (a side span, no crossing); a band
+    0.3 cm wide along the top edge x = 4 on both faces (shallower than the 0.5 cm reach: no
+    crossing, although it touches the rising crack)."""
+    from tacrack.analysis import surface_cracks
+    lat = build_box(BOX, h, density=1.0)
+    x, sn = lat.node_position, lat.spring_nodes
+    every = lambda x: np.ones(len(x), dtype=bool)
+    broken = _cuts(lat, (2, 2.0), (0, 1.3), every)
+    for y in (0.0, 4.0):
+        broken |= _cuts(lat, (1, y), (0, 1.3), lambda x: x[:, 2] >= 1.0 - 1e-9)
+    near = lambda x: (x[:, 0] <= 1.0 + 1e-9) & (x[:, 1] <= 1.0 + 1e-9)
+    broken |= _cuts(lat, (0, 0.0), (2, 1.4), near) | _cuts(lat, (1, 0.0), (2, 1.4), near)
+    broken |= _cuts(lat, (0, 4.0), (1, 2.7), every)
+    on_top = np.abs(x[:, 2] - 2.0) < 1e-9
+    on_xp = np.abs(x[:, 0] - 4.0) < 1e-9
+    band_top = on_top & (x[:, 0] >= 3.7 - 1e-9)
+    band_side = on_xp & (x[:, 2] >= 1.7 - 1e-9)
+    for band in (band_top, band_side):
+        broken |= band[sn[:, 0]] & band[sn[:, 1]]
+    s = surface_cracks(x, sn, broken, h)
+    # edges: top with the x-, x+, y-, y+ sides, then vertical (x-,y-), (x-,y+), (x+,y-), (x+,y+)
+    assert s.per_edge == (0, 0, 1, 1, 1, 0, 0, 0)
+    assert (s.top_edge_crossings, s.vertical_edge_crossings) == (2, 1)
+    assert s.top_edge_spacing_cm == pytest.approx(16.0 / 2)
+    assert (s.top_spans, s.side_spans) == (1, 1)
+    # each crossing is one 0.25 cm pixel of edge (the crack plane lies inside one), of the
+    # four top edges' 64
+    assert s.top_edge_crossed == pytest.approx(2 / 64)
+    # without the drawing nothing; the band alone crosses nothing either
+    none = surface_cracks(x, sn, np.zeros(len(sn), dtype=bool), h)
+    assert none.per_edge == (0,) * 8 and none.top_spans == none.side_spans == 0
+    assert none.top_edge_spacing_cm == np.inf
+    bands = np.zeros(len(sn), dtype=bool)
+    for band in (band_top, band_side):
+        bands |= band[sn[:, 0]] & band[sn[:, 1]]
+    assert surface_cracks(x, sn, bands, h).per_edge == (0,) * 8
+
+
+def test_surface_cracks_refuse_pixels_finer_than_the_cell():
+    from tacrack.analysis import surface_cracks
+    lat = build_box(BOX, 0.5, density=1.0)
+    with pytest.raises(ValueError, match="at least the cell size"):
+        surface_cracks(lat.node_position, lat.spring_nodes,
+                       np.zeros(lat.spring_count, dtype=bool), 0.5)
+
+
+def test_surface_net_runs_a_crack_over_the_top_edges_without_a_break():
+    """Reference: the net's layout (the sides folded out from the top's edges). The crack
+    across the top along x = 1.3 cm that runs 1 cm down the y = 0 and y = 4 sides is, in the
+    net, one unbroken column of cracked pixels (pixel column 1.25-1.5 cm along x): the 4 cm of
+    the top and the upper 1 cm (4 pixels) of each side, 24 pixels, and nothing else in it."""
+    from tacrack.analysis import surface_net
+    h = 0.125
+    lat = build_box(BOX, h, density=1.0)
+    x, sn = lat.node_position, lat.spring_nodes
+    broken = _cuts(lat, (2, 2.0), (0, 1.3), lambda x: np.ones(len(x), dtype=bool))
+    for y in (0.0, 4.0):
+        broken |= _cuts(lat, (1, y), (0, 1.3), lambda x: x[:, 2] >= 1.0 - 1e-9)
+    net = surface_net(x, sn, broken, h)
+    nz, n = 8, 16
+    assert net.shape == (n + 2 * nz, n + 2 * nz)
+    column = net[nz + 5]
+    assert np.array_equal(np.nonzero(column == 1)[0], np.arange(nz - 4, nz + n + 4))
+    assert np.nansum(net) == 24
+    # the x sides fold out the same way: a crack in the upper 1 cm of each, along y = 2.7 cm
+    # (pixel row 2.5-2.75 cm), lies in the 4 pixels next to the top's edge; its spring on
+    # the edge itself lies in the top face too and marks the top's edge pixel there: 2 x 5 more
+    for xv in (0.0, 4.0):
+        broken |= _cuts(lat, (0, xv), (1, 2.7), lambda x: x[:, 2] >= 1.0 - 1e-9)
+    net = surface_net(x, sn, broken, h)
+    assert np.nansum(net) == 34
+    assert net[nz, nz + 10] == 1 and net[nz + n - 1, nz + 10] == 1
+    assert (net[nz - 4:nz, nz + 10] == 1).all() and (net[nz + n:nz + n + 4, nz + 10] == 1).all()
+    # outside the net: the four corner squares
+    assert np.isnan(net[:nz, :nz]).all() and np.isnan(net[-nz:, -nz:]).all()
+    assert not np.isnan(net[nz:nz + n, :]).any()
