@@ -303,12 +303,35 @@ class SurfaceCracks:
     per_edge: tuple
     """crossings per edge: the four top edges (x-, x+, y-, y+ side), then the vertical edges
     at (x-, y-), (x-, y+), (x+, y-), (x+, y+)"""
+    top_gap_mean_cm: float = math.nan
+    """the mean gap between neighbouring cracks along the top face's pixel rows and columns
+    (a run of cracked pixels is one crack, at its middle; gaps to the face's edges left out;
+    nan with fewer than two gaps)"""
+    top_gap_cv: float = math.nan
+    """those gaps' coefficient of variation (standard deviation over mean): 0 for evenly
+    spaced cracks, 1 for cracks placed at random (exponential gaps; 0.85 on pixels, where
+    cracks in neighbouring pixels merge: 200 random columns of 4000); the paper's "roughly
+    equally spaced" as a number"""
 
 
 def _runs(flags: np.ndarray) -> int:
     """Runs of consecutive true values."""
     f = np.asarray(flags, dtype=bool)
     return int(f[0]) + int((f[1:] & ~f[:-1]).sum()) if len(f) else 0
+
+
+def _run_gaps(marked: np.ndarray) -> np.ndarray:
+    """Gaps, in pixels, between the middles of neighbouring runs of true values along each
+    row and each column of a 2-D map."""
+    gaps = []
+    for lines in (marked, marked.T):
+        for line in lines:
+            f = np.concatenate(([False], line, [False]))
+            starts = np.nonzero(f[1:] & ~f[:-1])[0]
+            ends = np.nonzero(~f[1:] & f[:-1])[0]
+            mids = 0.5 * (starts + ends - 1)
+            gaps.extend(np.diff(mids))
+    return np.asarray(gaps, dtype=float)
 
 
 def _reaches(grid: np.ndarray, s: int, depth: int) -> bool:
@@ -403,10 +426,14 @@ def surface_cracks(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndar
 
     edge_length = 2 * ((hi[0] - lo[0]) + (hi[1] - lo[1]))
     n_top = sum(top)
+    gaps = _run_gaps(maps[(2, 1)][0]) * pixel_cm
+    mean = float(gaps.mean()) if len(gaps) >= 2 else math.nan
+    cv = float(gaps.std() / mean) if len(gaps) >= 2 else math.nan
     return SurfaceCracks(n_top, sum(vertical),
                          float(edge_length / n_top) if n_top else math.inf,
                          spans((2, 1)), sum(spans(f) for f in sides),
-                         float(np.concatenate(top_cut).mean()), tuple(top + vertical))
+                         float(np.concatenate(top_cut).mean()), tuple(top + vertical),
+                         mean, cv)
 
 
 def surface_net(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,

@@ -200,3 +200,30 @@ def test_surface_net_runs_a_crack_over_the_top_edges_without_a_break():
     # outside the net: the four corner squares
     assert np.isnan(net[:nz, :nz]).all() and np.isnan(net[-nz:, -nz:]).all()
     assert not np.isnan(net[nz:nz + n, :]).any()
+
+
+@pytest.mark.parametrize("h", [0.25, 0.125])
+def test_top_gap_spread_is_zero_for_even_cracks_and_exact_for_uneven_ones(h):
+    """Reference: the definition, computed by hand. Cracks across the top face along x =
+    0.6, 1.6, 2.6, 3.6 cm (each inside one 0.25 cm pixel column: columns 2, 6, 10, 14): along
+    each of the 16 pixel rows the gaps are 1, 1, 1 cm, so the mean gap is 1 cm and its
+    coefficient of variation 0; the columns cross no crack (each pixel column is one run
+    along its length: no gap). Moved to x = 0.6, 1.1, 2.6, 3.6 cm (columns 2, 4, 10, 14): gaps
+    0.5, 1.5, 1.0 cm on every row, mean 1, standard deviation sqrt(1/6), so CV 0.408."""
+    from tacrack.analysis import surface_cracks
+    lat = build_box(BOX, h, density=1.0)
+    x, sn = lat.node_position, lat.spring_nodes
+    every = lambda x: np.ones(len(x), dtype=bool)
+    even = np.zeros(len(sn), dtype=bool)
+    for pos in (0.6, 1.6, 2.6, 3.6):
+        even |= _cuts(lat, (2, 2.0), (0, pos), every)
+    s = surface_cracks(x, sn, even, h)
+    assert s.top_gap_mean_cm == pytest.approx(1.0) and s.top_gap_cv == pytest.approx(0.0, abs=1e-12)
+    uneven = np.zeros(len(sn), dtype=bool)
+    for pos in (0.6, 1.1, 2.6, 3.6):
+        uneven |= _cuts(lat, (2, 2.0), (0, pos), every)
+    s = surface_cracks(x, sn, uneven, h)
+    assert s.top_gap_mean_cm == pytest.approx(1.0)
+    assert s.top_gap_cv == pytest.approx(np.std([0.5, 1.5, 1.0]) / 1.0, rel=1e-12)
+    # one crack: no gap between cracks
+    assert np.isnan(surface_cracks(x, sn, _cuts(lat, (2, 2.0), (0, 1.3), every), h).top_gap_cv)

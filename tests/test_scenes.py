@@ -5,7 +5,7 @@ slow, and CI runs them."""
 import numpy as np
 import pytest
 
-from tacrack.analysis import cube_cracks, plate_cracks
+from tacrack.analysis import cube_cracks, plate_cracks, surface_cracks
 from tacrack.scenes import get_scene
 from tacrack.simulation import Simulation
 
@@ -29,11 +29,15 @@ def test_tiny_cube_cracks_only_at_the_foot_of_its_sides():
     assert c.top_face_breaks == 0
 
 
-def _cube_at_25h(cfg):
-    """Broken springs at 13 / 17 / 25 h and the 25 h frame's ``cube_cracks``."""
+def _cube_at_25h(cfg, surface=None):
+    """Broken springs at 13 / 17 / 25 h and the 25 h frame's ``cube_cracks``; with a list
+    ``surface``, its ``surface_cracks`` appended to it."""
     sim, broken = _run_keeping_alive(cfg)
     lat = sim.lattice
     counts = {t: int(broken[t].sum()) for t in (13.0, 17.0, 25.0)}
+    if surface is not None:
+        surface.append(surface_cracks(sim.model.x_rest, lat.spring_nodes, broken[25.0],
+                                      lat.cell_size))
     return counts, cube_cracks(sim.model.x_rest, lat.spring_nodes, broken[25.0], lat.cell_size)
 
 
@@ -49,13 +53,21 @@ def _assert_the_papers_cube_counts(counts, c):
 
 @pytest.mark.slow
 def test_default_cube_cracks_free_faces_and_rises_from_the_bottom():
-    counts, c = _cube_at_25h(get_scene("cube", "default"))
+    surface = []
+    counts, c = _cube_at_25h(get_scene("cube", "default"), surface)
     _assert_the_papers_cube_counts(counts, c)
     # ... and cracks that run across the top face, not only cut in from its edges: breaks in
     # its middle, a quarter of the side or more from every edge (measured 89; the diffusion
     # cube below, whose face cracks start at the edges and come in with the drying front, 2:
     # docs/fracture.md)
     assert c.top_middle_breaks >= 20
+    # the paper's "cracks run across faces, over the edges from one face to the next", read
+    # on 0.25 cm pixels (analysis.surface_cracks; docs/fracture.md, "Cracks over the edges"):
+    # one crack or more over each top edge on average (measured 9), one across the top face
+    # from edge to edge through its middle (1: the face's cracks are one network) and across
+    # half the sides or more (4)
+    s = surface[0]
+    assert s.top_edge_crossings >= 4 and s.top_spans >= 1 and s.side_spans >= 2
 
 
 @pytest.mark.slow
