@@ -32,6 +32,13 @@ pixel side of ``top_cracked_px``, the top face's cracked area fraction at that r
 (``analysis.cracked_area_fraction``)"""
 
 
+def _is_box(x_rest, h) -> bool:
+    """Whether the lattice fills its bounding box (every grid node there), as the cube's and
+    the layer's do (the dish's disc and the cup do not)."""
+    cells = np.round((x_rest.max(0) - x_rest.min(0)) / h).astype(np.int64)
+    return len(x_rest) == int(np.prod(cells + 1))
+
+
 def stats(folder) -> dict:
     """{time_h: face statistics} of a run folder's snapshots (top face, mean of the sides,
     deepest crack below the drying faces)."""
@@ -43,6 +50,7 @@ def stats(folder) -> dict:
     lo, hi = xr.min(0), xr.max(0)
     rest0 = np.linalg.norm(xr[sn[:, 1]] - xr[sn[:, 0]], axis=1)
     faces = [(2, hi[2])] + [(ax, v) for ax in (0, 1) for v in (lo[ax], hi[ax])]
+    box = _is_box(xr, h)
     out = {}
     for p in sorted(glob.glob(str(Path(folder) / "snapshots" / "*.npz"))):
         z = read_frame(p)
@@ -52,14 +60,17 @@ def stats(folder) -> dict:
         natural = rest0 * (z["spring_ratio_a"] if "spring_ratio_a" in z else 1.0)
         opened = open_fraction(xr, np.asarray(z["node_position"], dtype=np.float64), sn, broken,
                                natural, h, 2, hi[2])
-        # cracks over the edges and across the faces, on pixels of MERGE_CM (of the cell where
-        # that is coarser: finer pixels would break a crack into dots)
-        sc = surface_cracks(xr, sn, broken, h, pixel_cm=max(MERGE_CM, h))
-        out[t] = dict(broken=int(broken.sum()), **box_face_stats(xr, sn, broken, h),
-                      top_edge_crossings=sc.top_edge_crossings,
-                      vertical_edge_crossings=sc.vertical_edge_crossings,
-                      top_edge_crossed=sc.top_edge_crossed, top_spans=sc.top_spans,
-                      side_spans=sc.side_spans,
+        # cracks over the edges and across the faces of a box, on pixels of MERGE_CM (of the
+        # cell where that is coarser: finer pixels would break a crack into dots)
+        edges = {}
+        if box:
+            sc = surface_cracks(xr, sn, broken, h, pixel_cm=max(MERGE_CM, h))
+            edges = dict(top_edge_crossings=sc.top_edge_crossings,
+                         vertical_edge_crossings=sc.vertical_edge_crossings,
+                         top_edge_crossed=sc.top_edge_crossed, top_spans=sc.top_spans,
+                         side_spans=sc.side_spans, top_gap_mean=sc.top_gap_mean_cm,
+                         top_gap_cv=sc.top_gap_cv)
+        out[t] = dict(broken=int(broken.sum()), **box_face_stats(xr, sn, broken, h), **edges,
                       top_spacing_merged=merged.spacing_cm, top_open=opened,
                       top_cracked_px=cracked_area_fraction(xr, sn, broken, h, 2, hi[2],
                                                            pixel_cm=MERGE_CM),
@@ -108,7 +119,7 @@ def surface_net_figure(out_png, hours, folders):
     import matplotlib.pyplot as plt
     from tacrack.analysis import surface_net
     from tacrack.recorder import read_frame
-    fig, axes = plt.subplots(1, len(folders), figsize=(3.6 * len(folders), 3.9), squeeze=False)
+    fig, axes = plt.subplots(1, len(folders), figsize=(3.6 * len(folders), 4.2), squeeze=False)
     for ax, d in zip(axes[0], folders):
         lat = np.load(Path(d) / "lattice.npz")
         xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
@@ -121,6 +132,8 @@ def surface_net_figure(out_png, hours, folders):
         else:
             raise SystemExit(f"crack_study: {d} has no frame at {hours} h")
         broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
+        if not _is_box(xr, h):
+            raise SystemExit(f"crack_study: {d} is not a box body: net draws boxes only")
         px = max(MERGE_CM, h)
         net = surface_net(xr, sn, broken, h, pixel_cm=px)
         shown = np.where(np.isnan(net), 0.35, 1.0 - net)

@@ -446,8 +446,10 @@ def surface_net(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray
     lo, hi = x_rest.min(axis=0), x_rest.max(axis=0)
 
     def face(axis, value):
-        return _face_pixels(x_rest, spring_nodes, broken, cell_size, axis, value,
-                            pixel_cm)[0].astype(float)
+        found = _face_pixels(x_rest, spring_nodes, broken, cell_size, axis, value, pixel_cm)
+        if found is None:
+            raise ValueError("surface_net needs a box body: a face has no springs")
+        return found[0].astype(float)
 
     top = face(2, hi[2])                  # [x, y]
     xm, xp = face(0, lo[0]), face(0, hi[0])  # [y, z]
