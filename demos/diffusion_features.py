@@ -13,8 +13,10 @@ Prints, at 13 and 17 h and every 5 h: broken springs and, for the cube, the top 
 breaks, the side faces' breaks above their bottom quarter, the highest rise of a crack
 from the foot (fraction of the height), the cracks rising a quarter of it or more and the
 top face's breaks in its middle (farther than a quarter of its side from every edge); for
-the plate, fragments, tip sag and the breaks within half a thickness of the table edge,
-elsewhere, and the fraction of the width they span.
+the plate, fragments, tip sag, the breaks within half a thickness of the table edge,
+elsewhere, the fraction of the width they span, and the ligament: the fewest intact springs
+whose breaking would cut the plate in two, over their number at 0 h (``analysis.ligament``;
+0 once it is in two).
 """
 from __future__ import annotations
 
@@ -41,7 +43,8 @@ def main(argv=None) -> int:
 
     import taichi as ti
     ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
-    from tacrack.analysis import cube_cracks, plate_cracks
+    import numpy as np
+    from tacrack.analysis import cube_cracks, ligament, plate_cracks
     from tacrack.config import ConfigError
     from tacrack.scenes import get_scene, with_changes
     from tacrack.simulation import Simulation
@@ -54,11 +57,20 @@ def main(argv=None) -> int:
     sim = Simulation(cfg)
     broken = {}
     t0 = time.time()
-    sim.run(on_frame=lambda f: broken.__setitem__(f.time_h, sim.state.spring_broken.copy()))
+    alive = {}
+
+    def keep(f):
+        broken[f.time_h] = sim.state.spring_broken.copy()
+        alive[f.time_h] = sim.state.spring_alive.copy()  # neither broken nor released
+
+    sim.run(on_frame=keep)
     lat, x = sim.lattice, sim.model.x_rest
     print(f"{args.scene} {cfg.size} cm, h {cfg.cell_size:g} cm, {lat.spring_count} springs, "
           f"{cfg.drying.model} model: first break {sim.result.first_break_h} h, "
           f"{time.time() - t0:.0f} s")
+    if args.scene == "plate":  # its two ends, and the fewest springs between them at 0 h
+        ends = (np.abs(x[:, 0] - x[:, 0].min()) < 1e-9, np.abs(x[:, 0] - x[:, 0].max()) < 1e-9)
+        whole = ligament(lat.spring_nodes, np.ones(lat.spring_count, dtype=bool), *ends)
     for f in sim.result.frames:
         t = f.time_h
         if t not in broken or (t not in (13.0, 17.0) and abs(t / 5 - round(t / 5)) > 1e-9):
@@ -72,9 +84,10 @@ def main(argv=None) -> int:
         else:
             pc = plate_cracks(x, lat.spring_nodes, b, cfg.support.table_x_max,
                               band=cfg.size[2] / 2)
+            left = ligament(lat.spring_nodes, alive[t], *ends) / whole
             print(f"{t:6.1f} h  broken {int(b.sum()):6d}  fragments {f.fragments}  sag "
                   f"{f.tip_sag_cm:.3f} cm  near edge {pc.breaks_near_edge}  elsewhere "
-                  f"{pc.breaks_elsewhere}  across {pc.across_fraction:.2f}")
+                  f"{pc.breaks_elsewhere}  across {pc.across_fraction:.2f}  ligament {left:.3f}")
     return 0
 
 

@@ -142,6 +142,76 @@ def plate_cracks(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarra
 
 
 
+def ligament(spring_nodes: np.ndarray, intact: np.ndarray, ends_a: np.ndarray,
+             ends_b: np.ndarray) -> int:
+    """The fewest intact springs whose breaking would cut the body in two between the node
+    sets ``ends_a`` and ``ends_b`` (boolean masks): the weakest section's intact springs,
+    wherever it lies and however a crack wanders through it (by the max-flow min-cut
+    theorem: the most spring-disjoint paths from one end to the other, found one at a time
+    by breadth-first search, each spring carrying one unit either way). 0 once the ends are
+    apart. For a plate that breaks at the table edge, its value over its value at 0 h is how
+    much of the section is left."""
+    n = len(ends_a)
+    src, dst = n, n + 1
+    heads, tails = [], []
+    for i, j in spring_nodes[intact]:
+        heads += [i, j]
+        tails += [j, i]
+    for i in np.nonzero(ends_a)[0]:
+        heads += [src]
+        tails += [int(i)]
+    for i in np.nonzero(ends_b)[0]:
+        heads += [int(i)]
+        tails += [dst]
+    m = len(heads)
+    # arcs 2k and 2k + 1 of a spring are each other's reverse; the end links are one arc and
+    # a reverse of capacity 0 (they carry as much as the springs let through)
+    cap, to, adj = [], [], [[] for _ in range(n + 2)]
+    springs = 2 * int(intact.sum())
+    big = springs + 1
+    for k in range(m):
+        u, v = int(heads[k]), int(tails[k])
+        if k < springs:
+            cap.append(1)
+            to.append(v)
+            adj[u].append(len(cap) - 1)
+            # the reverse residual of a spring's arc u -> v is its twin v -> u (k ^ 1)
+        else:
+            cap.append(big)
+            to.append(v)
+            adj[u].append(len(cap) - 1)
+            cap.append(0)
+            to.append(u)
+            adj[v].append(len(cap) - 1)
+    rev = list(range(len(cap)))
+    for k in range(0, springs, 2):
+        rev[k], rev[k + 1] = k + 1, k
+    for k in range(springs, len(cap), 2):
+        rev[k], rev[k + 1] = k + 1, k
+    flow = 0
+    while True:
+        parent = [-1] * (n + 2)
+        parent[src] = -2
+        queue = [src]
+        for u in queue:
+            if u == dst:
+                break
+            for a in adj[u]:
+                v = to[a]
+                if cap[a] > 0 and parent[v] == -1:
+                    parent[v] = a
+                    queue.append(v)
+        if parent[dst] == -1:
+            return flow
+        v = dst
+        while v != src:
+            a = parent[v]
+            cap[a] -= 1
+            cap[rev[a]] += 1
+            v = to[rev[a]]
+        flow += 1
+
+
 @dataclass(frozen=True)
 class FaceStats:
     cracked_fraction: float

@@ -227,3 +227,38 @@ def test_top_gap_spread_is_zero_for_even_cracks_and_exact_for_uneven_ones(h):
     assert s.top_gap_cv == pytest.approx(np.std([0.5, 1.5, 1.0]) / 1.0, rel=1e-12)
     # one crack: no gap between cracks
     assert np.isnan(surface_cracks(x, sn, _cuts(lat, (2, 2.0), (0, 1.3), every), h).top_gap_cv)
+
+
+def test_ligament_is_the_weakest_sections_intact_springs():
+    """Reference: the max-flow min-cut theorem, checked by counting. A 4 x 2 x 1 cm plate at
+    h = 0.25, from its end x = 0 to its end x = 4: whole, the ligament is the fewest springs
+    crossing any plane between two node planes (each such plane's springs cut it in two,
+    and no cut is smaller on this lattice: checked as the flow's equality with that count).
+    With the upper half of the section at x = 1.875 broken, what is left of that section;
+    with all of it, 0. A cut that wanders from x = 1.875 to 2.125 at y = 1 and breaks the
+    whole height: 0 as well, though no single plane is cut through."""
+    from tacrack.analysis import ligament
+    lat = build_box((4.0, 2.0, 1.0), 0.25, density=1.0)
+    x, sn = lat.node_position, lat.spring_nodes
+    a, b = np.abs(x[:, 0]) < 1e-9, np.abs(x[:, 0] - 4.0) < 1e-9
+
+    def crossing(p):
+        return (x[sn[:, 0], 0] - p) * (x[sn[:, 1], 0] - p) < 0
+
+    intact = np.ones(len(sn), dtype=bool)
+    fewest = min(int(crossing(p).sum()) for p in np.arange(0.125, 4.0, 0.25))
+    assert ligament(sn, intact, a, b) == fewest
+    upper = (x[sn[:, 0], 2] >= 0.5) & (x[sn[:, 1], 2] >= 0.5)
+    cut = crossing(1.875) & upper
+    assert ligament(sn, intact & ~cut, a, b) == int((crossing(1.875) & ~cut).sum())
+    assert ligament(sn, intact & ~crossing(1.875), a, b) == 0
+    left = (x[sn[:, 0], 1] <= 1.0) & (x[sn[:, 1], 1] <= 1.0)
+    right = (x[sn[:, 0], 1] >= 1.0) & (x[sn[:, 1], 1] >= 1.0)
+    wander = (crossing(1.875) & left) | (crossing(2.125) & right)
+    # the wandering cut leaves the springs along y = 1 between x = 1.875 and 2.125 joining
+    # the two halves: break those too (the crack's step from one plane to the other)
+    step = (np.abs(x[sn[:, 0], 1] - 1.0) < 0.3) & (np.abs(x[sn[:, 1], 1] - 1.0) < 0.3) \
+        & (np.minimum(x[sn[:, 0], 0], x[sn[:, 1], 0]) >= 1.75) \
+        & (np.maximum(x[sn[:, 0], 0], x[sn[:, 1], 0]) <= 2.25)
+    assert ligament(sn, intact & ~(wander | step), a, b) == 0
+    assert ligament(sn, intact & ~wander, a, b) > 0
