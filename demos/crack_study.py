@@ -236,6 +236,13 @@ def main(argv=None) -> int:
         if len(args) < 3:
             print("crack_study: net needs OUT.png HOURS FOLDER [FOLDER ...]", file=sys.stderr)
             return 2
+        if args[1] != "last":
+            try:
+                float(args[1])
+            except ValueError:
+                print(f"crack_study: net's HOURS is a number or 'last', not {args[1]!r}",
+                      file=sys.stderr)
+                return 2
         surface_net_figure(args[0], args[1], args[2:])
         return 0
     import taichi as ti
