@@ -247,8 +247,9 @@ def face_stats(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,
     length, crossings = 0.0, 0
     for u in (a for a in range(3) if a != axis):
         v = 3 - axis - u
-        d = x_rest[spring_nodes[:, 1]] - x_rest[spring_nodes[:, 0]]
-        along = in_face & (np.abs(np.abs(d[:, u]) - cell_size) < tol) & (np.abs(d[:, v]) < tol)
+        # by the grid, so a jittered lattice's edges count too (geometry.jitter)
+        d = grid[spring_nodes[:, 1]] - grid[spring_nodes[:, 0]]
+        along = in_face & (np.abs(d[:, u]) == 1) & (d[:, v] == 0)
         g0 = np.minimum(grid[spring_nodes[:, 0], u], grid[spring_nodes[:, 1], u])
         rows = grid[spring_nodes[:, 0], v]
         for r in np.unique(rows[along]):
@@ -287,14 +288,14 @@ def open_fraction(x_rest: np.ndarray, x: np.ndarray, spring_nodes: np.ndarray,
     tol = 1e-6 * cell_size
     on = np.abs(x_rest[:, axis] - value) < tol
     a, b = spring_nodes[:, 0], spring_nodes[:, 1]
-    d = x_rest[b] - x_rest[a]
-    length = np.linalg.norm(d, axis=1)
-    along = on[a] & on[b] & (np.abs(length - cell_size) < tol)
+    grid = np.round(x_rest / cell_size).astype(np.int64)  # a jittered lattice's too
+    along = on[a] & on[b] & (np.abs(grid[b] - grid[a]).sum(axis=1) == 1)
     if not along.any():
         return 0.0
     cut = along & broken
     opening = np.maximum(0.0, np.linalg.norm(x[b[cut]] - x[a[cut]], axis=1) - natural[cut])
-    return float(opening.sum() / (along.sum() * cell_size))
+    rest = np.linalg.norm(x_rest[b[along]] - x_rest[a[along]], axis=1)
+    return float(opening.sum() / rest.sum())
 
 
 def _face_pixels(x_rest: np.ndarray, spring_nodes: np.ndarray, broken: np.ndarray,

@@ -266,6 +266,11 @@ class GeometryConfig:
     corner; None = half along x and y (rounded down to cells), the full height (an L in plan)"""
     scale: float = 1.0
     """'mesh': centimetres per mesh unit (0.1 for a mesh in millimetres)"""
+    jitter: float = 0.0
+    """nodes' rest positions moved at random by up to this fraction of the cell along each
+    axis (0 to 0.15; not along the normal of a face they lie on), drawn from the scene's
+    seed, so that the springs do not all run along the grid's few directions
+    (``lattice.jittered``); 0: the regular lattice"""
 
 
 @dataclass(frozen=True)
@@ -417,6 +422,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "hole_axis": "x | y | z",
         "cut": "size? (0, 1e4]",
         "scale": "float (0, 1e6]",
+        "jitter": "float [0, 0.15]",
     },
     "clay": {
         "density": "float (0, 1e6]",

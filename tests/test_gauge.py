@@ -347,3 +347,32 @@ def test_a_band_runs_frames_store_the_solvers_criterion(tmp_path):
 def test_gauge_band_belongs_to_the_gauge_threshold():
     with pytest.raises(ConfigError, match="gauge_band"):
         with_changes(TINY, **{"drying.gauge_band": 0.2}).validate()
+
+
+def test_a_jittered_lattice_keeps_the_grids_bands_and_runs(tmp_path):
+    """``geometry.jitter``: the bands are found on the grid the jittered nodes came from, so
+    they are the regular lattice's, row for row (reference: the same topology and depths);
+    and a tiny cube on a jittered lattice with the band dries, cracks and gives the same
+    cracks from the same seed."""
+    from tacrack.model import build_model
+    from tacrack.physics.geometry import build_body
+    base = with_changes(TINY, size=(2.0, 2.0, 2.0), cell_size=0.25,
+                        **{"drying.threshold_scaling": "gauge", "drying.gauge_band": 0.25})
+    bands = []
+    for jitter in (0.0, 0.15):
+        cfg = with_changes(base, **{"geometry.jitter": jitter})
+        lat, cfg = build_body(cfg)
+        model = build_model(lat, cfg)
+        bands.append((model.dev.band_offset.to_numpy(), model.dev.band_member.to_numpy()))
+    assert not np.array_equal(build_body(cfg)[0].node_position, build_box(
+        base.size, base.cell_size, density=base.clay.density).node_position)
+    assert all(np.array_equal(p, q) for p, q in zip(bands[0], bands[1]))
+    run = with_changes(TINY, hours=16.0, **{"drying.threshold_scaling": "gauge",
+                                            "drying.gauge_band": 0.2, "geometry.jitter": 0.1})
+    broken = []
+    for k in range(2):
+        sim = Simulation(run, out_dir=tmp_path / f"run{k}")
+        sim.run()
+        assert np.isfinite(sim.state.pull("x")).all()
+        broken.append(sim.state.spring_broken.copy())
+    assert broken[0].sum() > 0 and np.array_equal(broken[0], broken[1])

@@ -78,3 +78,49 @@ def test_bad_boxes_are_refused(args, msg):
 def test_empty_shape_refused():
     with pytest.raises(LatticeError, match="empty"):
         build_voxels(np.zeros((2, 2, 2), dtype=bool), 0.5, density=RHO)
+
+
+# --- the jittered lattice (geometry.jitter) -------------------------------------------------
+
+def test_jitter_keeps_the_body_and_moves_the_inside():
+    """Reference: geometry. The box's nodes move only within the faces they lie on (a face
+    node keeps its normal coordinate exactly, an edge node moves only along the edge, a
+    corner not at all), so the boundary is the same box and the tets' volumes still sum to
+    its volume (to rounding), the mass to density x volume; no node moves more than the
+    jitter along an axis, every tet stays positive; the same seed gives the same lattice, the
+    topology and the springs' shares are unchanged."""
+    from tacrack.physics.lattice import jittered
+    size, h, f = (2.0, 1.5, 1.0), 0.25, 0.15
+    lat = build_box(size, h, density=RHO)
+    jit = jittered(lat, f, seed=3)
+    move = jit.node_position - lat.node_position
+    assert np.abs(move).max() <= f * h * (1 + 1e-12)
+    x = lat.node_position
+    for axis, top in zip(range(3), size):
+        on = (np.abs(x[:, axis]) < 1e-12) | (np.abs(x[:, axis] - top) < 1e-12)
+        assert (move[on, axis] == 0).all()          # the faces stay flat
+        assert np.abs(move[~on, axis]).max() > 0.5 * f * h  # the rest moves
+    corners = np.all([(np.abs(x[:, a]) < 1e-12) | (np.abs(x[:, a] - size[a]) < 1e-12)
+                      for a in range(3)], axis=0)
+    assert (move[corners] == 0).all()
+    vol = tet_signed_volume(jit.node_position, jit.tet_nodes)
+    assert (vol > 0).all() and np.allclose(vol, jit.tet_volume)
+    assert jit.tet_volume.sum() == pytest.approx(np.prod(size), rel=1e-12)
+    assert jit.node_mass.sum() == pytest.approx(RHO * np.prod(size), rel=1e-12)
+    assert not np.allclose(jit.spring_rest_length, lat.spring_rest_length)
+    assert np.array_equal(jit.spring_nodes, lat.spring_nodes)
+    assert np.array_equal(jit.spring_share(), lat.spring_share())
+    assert np.array_equal(jittered(lat, f, seed=3).node_position, jit.node_position)
+    assert not np.array_equal(jittered(lat, f, seed=4).node_position, jit.node_position)
+    assert jittered(lat, 0.0, seed=3) is lat
+
+
+def test_jitter_past_its_bound_is_refused():
+    from tacrack.config import ConfigError
+    from tacrack.physics.lattice import jittered
+    from tacrack.scenes import get_scene, with_changes
+    lat = build_box((1.0, 1.0, 1.0), 0.25, density=RHO)
+    with pytest.raises(LatticeError, match="jitter"):
+        jittered(lat, 0.2, seed=0)
+    with pytest.raises(ConfigError, match="jitter"):
+        with_changes(get_scene("cube", "tiny"), **{"geometry.jitter": 0.2})

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from tacrack.config import ConfigError, SceneConfig, cube_counts
-from tacrack.physics.lattice import Lattice, build_voxels
+from tacrack.physics.lattice import Lattice, build_voxels, jittered
 from tacrack.physics.topology import fragments
 
 KINDS = ("box", "voxels", "cylinder", "bowl", "brick_with_hole", "l_shape", "mesh")
@@ -467,4 +467,6 @@ def build_body(config: SceneConfig, out_dir=None) -> tuple[Lattice, SceneConfig]
         if not dst.exists() or not os.path.samefile(src, dst):
             shutil.copyfile(src, dst)
     lattice = build_voxels(v, config.cell_size, density=config.clay.density)
+    if config.geometry.jitter > 0:
+        lattice = jittered(lattice, config.geometry.jitter, config.seed)
     return lattice, resolved(config, v)

@@ -13,6 +13,7 @@ diagonals of each cube (no body diagonal).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,7 +93,9 @@ class Lattice:
         first = np.ones_like(per_cube, dtype=bool)
         first[:, 1:] = per_cube[:, 1:] != per_cube[:, :-1]
         count = np.bincount(per_cube[first], minlength=self.spring_count)
-        diagonal = self.spring_rest_length > 1.2 * self.cell_size
+        g = self.node_grid[self.spring_nodes[:, 1]].astype(np.int64) \
+            - self.node_grid[self.spring_nodes[:, 0]]
+        diagonal = np.abs(g).sum(axis=1) > 1  # by the grid: a jittered lattice's lengths vary
         return count / np.where(diagonal, 2.0, 4.0)
 
     def boundary_faces(self) -> np.ndarray:
@@ -239,3 +242,43 @@ def _signed_volume(x: np.ndarray, tets: np.ndarray) -> np.ndarray:
 def tet_signed_volume(x: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Signed volumes [cm^3] of tets at positions x; negative means inverted."""
     return _signed_volume(np.asarray(x, dtype=np.float64), tets)
+
+
+JITTER_MAX = 0.15
+"""the largest node jitter, as a fraction of the cell, at which no tet can turn inside out:
+a corner tet's apex lies h / sqrt(3) = 0.577 h from its opposite face, and a node moved up to
+0.15 h along each axis moves at most 0.15 sqrt(3) h = 0.26 h towards it, apex and face
+together 0.52 h (the central tet's vertices lie 1.15 h from their faces)"""
+
+
+def jittered(lattice: Lattice, fraction: float, seed: int) -> Lattice:
+    """The same lattice with its nodes' rest positions moved at random, so that its springs
+    no longer all run along the grid's few directions (``geometry.jitter``): each node by a
+    uniform draw in [-fraction h, fraction h] along each axis, except along the normal of any
+    boundary face it lies on, so the body's flat faces stay flat (a node on an edge moves
+    only along the edge; a corner does not move). Rest lengths, tet volumes and masses follow
+    the new positions; the topology (nodes, springs, tets, the grid coordinates) is the
+    same. ``fraction`` 0 returns the lattice itself."""
+    if not 0.0 <= fraction <= JITTER_MAX:
+        raise LatticeError(f"jitter must be within [0, {JITTER_MAX}] of the cell, got {fraction}")
+    if fraction == 0.0:
+        return lattice
+    h = lattice.cell_size
+    grid = lattice.node_grid.astype(np.int64)
+    free = np.ones((lattice.node_count, 3), dtype=bool)
+    tri = lattice.face_nodes[lattice.boundary_faces()]
+    for axis in range(3):  # a boundary triangle normal to axis: its nodes share that coordinate
+        g = grid[tri, axis]
+        flat = (g[:, 0] == g[:, 1]) & (g[:, 1] == g[:, 2])
+        free[tri[flat].ravel(), axis] = False
+    rng = np.random.default_rng([int(seed), 0x6A17])
+    move = rng.uniform(-fraction * h, fraction * h, size=(lattice.node_count, 3)) * free
+    x = lattice.node_position + move
+    vol = _signed_volume(x, lattice.tet_nodes)
+    if (vol <= 0).any():
+        raise LatticeError("the jitter turned a tet inside out")
+    d = x[lattice.spring_nodes[:, 1]] - x[lattice.spring_nodes[:, 0]]
+    mass = np.zeros(lattice.node_count)
+    np.add.at(mass, lattice.tet_nodes.ravel(), np.repeat(lattice.density * vol / 4.0, 4))
+    return dataclasses.replace(lattice, node_position=x, tet_volume=vol, node_mass=mass,
+                               spring_rest_length=np.linalg.norm(d, axis=1))
