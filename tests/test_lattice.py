@@ -124,3 +124,31 @@ def test_jitter_past_its_bound_is_refused():
         jittered(lat, 0.2, seed=0)
     with pytest.raises(ConfigError, match="jitter"):
         with_changes(get_scene("cube", "tiny"), **{"geometry.jitter": 0.2})
+
+
+def test_no_tet_can_invert_within_the_jitters_bound():
+    """Reference: a tet's signed volume is affine in each of its nodes' positions (a 3 x 3
+    determinant of edge vectors from one node), so over boxes of half-side d about the nodes
+    its smallest value is at the boxes' corners: all 8^4 corner choices, for the ten tets of
+    two neighbouring cubes (corner and central tets, both parities), give the exact minimum.
+    Positive at the bound 0.15 (0.10 of the rest volume), negative at 0.2: the bound is tight
+    to that step."""
+    import itertools
+    from tacrack.physics.lattice import JITTER_MAX
+    lat = build_box((2.0, 1.0, 1.0), 1.0, density=RHO)
+    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+    pick = np.array(list(itertools.product(range(8), repeat=4)))  # (4096, 4)
+
+    def smallest(d):
+        out = np.inf
+        for t in lat.tet_nodes:
+            x = lat.node_position[t][None] + d * corners[pick]  # (4096, 4, 3)
+            e = x[:, 1:] - x[:, :1]
+            v = np.linalg.det(e) / 6.0
+            rest = tet_signed_volume(lat.node_position, t[None])[0]
+            out = min(out, float(v.min() / rest))
+        return out
+
+    assert lat.tet_count == 10
+    assert smallest(JITTER_MAX) == pytest.approx(0.1, abs=1e-9)
+    assert smallest(0.2) < 0

@@ -246,9 +246,10 @@ def tet_signed_volume(x: np.ndarray, tets: np.ndarray) -> np.ndarray:
 
 JITTER_MAX = 0.15
 """the largest node jitter, as a fraction of the cell, at which no tet can turn inside out:
-a corner tet's apex lies h / sqrt(3) = 0.577 h from its opposite face, and a node moved up to
-0.15 h along each axis moves at most 0.15 sqrt(3) h = 0.26 h towards it, apex and face
-together 0.52 h (the central tet's vertices lie 1.15 h from their faces)"""
+a tet's volume is affine in each of its four nodes' positions, so its smallest value over
+the boxes the nodes may move in is at the boxes' corners; over all 8^4 choices of corners,
+for the lattice's corner and central tets of both parities, it is 0.10 of the rest volume at
+0.15 of the cell, and negative from 0.2 (tests/test_lattice.py)"""
 
 
 def jittered(lattice: Lattice, fraction: float, seed: int) -> Lattice:
