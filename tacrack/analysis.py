@@ -153,41 +153,26 @@ def ligament(spring_nodes: np.ndarray, intact: np.ndarray, ends_a: np.ndarray,
     much of the section is left."""
     n = len(ends_a)
     src, dst = n, n + 1
-    heads, tails = [], []
-    for i, j in spring_nodes[intact]:
-        heads += [i, j]
-        tails += [j, i]
-    for i in np.nonzero(ends_a)[0]:
-        heads += [src]
-        tails += [int(i)]
-    for i in np.nonzero(ends_b)[0]:
-        heads += [int(i)]
-        tails += [dst]
-    m = len(heads)
-    # arcs 2k and 2k + 1 of a spring are each other's reverse; the end links are one arc and
-    # a reverse of capacity 0 (they carry as much as the springs let through)
+    # residual arcs in pairs: arc a's reverse is a ^ 1. A spring carries one unit either way
+    # (two arcs of capacity 1, each the other's reverse); an end link as much as its springs
+    # let through, and nothing back
     cap, to, adj = [], [], [[] for _ in range(n + 2)]
-    springs = 2 * int(intact.sum())
-    big = springs + 1
-    for k in range(m):
-        u, v = int(heads[k]), int(tails[k])
-        if k < springs:
-            cap.append(1)
-            to.append(v)
-            adj[u].append(len(cap) - 1)
-            # the reverse residual of a spring's arc u -> v is its twin v -> u (k ^ 1)
-        else:
-            cap.append(big)
-            to.append(v)
-            adj[u].append(len(cap) - 1)
-            cap.append(0)
-            to.append(u)
-            adj[v].append(len(cap) - 1)
-    rev = list(range(len(cap)))
-    for k in range(0, springs, 2):
-        rev[k], rev[k + 1] = k + 1, k
-    for k in range(springs, len(cap), 2):
-        rev[k], rev[k + 1] = k + 1, k
+    big = 2 * int(intact.sum()) + 1
+
+    def link(u, v, forward, back):
+        adj[u].append(len(cap))
+        cap.append(forward)
+        to.append(v)
+        adj[v].append(len(cap))
+        cap.append(back)
+        to.append(u)
+
+    for i, j in spring_nodes[intact].tolist():
+        link(i, j, 1, 1)
+    for i in np.nonzero(ends_a)[0].tolist():
+        link(src, i, big, 0)
+    for i in np.nonzero(ends_b)[0].tolist():
+        link(i, dst, big, 0)
     flow = 0
     while True:
         parent = [-1] * (n + 2)
@@ -207,8 +192,8 @@ def ligament(spring_nodes: np.ndarray, intact: np.ndarray, ends_a: np.ndarray,
         while v != src:
             a = parent[v]
             cap[a] -= 1
-            cap[rev[a]] += 1
-            v = to[rev[a]]
+            cap[a ^ 1] += 1
+            v = to[a ^ 1]
         flow += 1
 
 

@@ -162,10 +162,9 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
     depth = node_depth(x0, h, skin)
     if config.drying.gauge_band > 0:  # the criterion's bands: fixed geometry, made once
         from tacrack.physics.fracture import band_companions
-        xb = x0
-        if config.geometry.jitter > 0:  # the bands are the grid's: found where it would lie
-            xb = lattice.node_grid * h + (x0.min(axis=0) - lattice.node_grid.min(axis=0) * h)
-        band_off, band_mem = band_companions(xb, sn, depth, h, config.drying.gauge_band)
+        # the bands are the grid's: found on the grid itself, so a jittered lattice has them too
+        band_off, band_mem = band_companions(lattice.node_grid * h, sn, depth, h,
+                                             config.drying.gauge_band)
         dev.band_offset, dev.band_member = up(band_off, ti.i32), up(band_mem, ti.i32)
     return Model(
         lattice=lattice, config=config, h_scale=h / clay.stiffness_reference_cell,

@@ -29,16 +29,14 @@ def test_tiny_cube_cracks_only_at_the_foot_of_its_sides():
     assert c.top_face_breaks == 0
 
 
-def _cube_at_25h(cfg, surface=None):
-    """Broken springs at 13 / 17 / 25 h and the 25 h frame's ``cube_cracks``; with a list
-    ``surface``, its ``surface_cracks`` appended to it."""
+def _cube_at_25h(cfg):
+    """Broken springs at 13 / 17 / 25 h, and the 25 h frame's ``cube_cracks`` and
+    ``surface_cracks``."""
     sim, broken = _run_keeping_alive(cfg)
-    lat = sim.lattice
+    lat, x = sim.lattice, sim.model.x_rest
     counts = {t: int(broken[t].sum()) for t in (13.0, 17.0, 25.0)}
-    if surface is not None:
-        surface.append(surface_cracks(sim.model.x_rest, lat.spring_nodes, broken[25.0],
-                                      lat.cell_size))
-    return counts, cube_cracks(sim.model.x_rest, lat.spring_nodes, broken[25.0], lat.cell_size)
+    return (counts, cube_cracks(x, lat.spring_nodes, broken[25.0], lat.cell_size),
+            surface_cracks(x, lat.spring_nodes, broken[25.0], lat.cell_size))
 
 
 def _assert_the_papers_cube_counts(counts, c):
@@ -53,8 +51,7 @@ def _assert_the_papers_cube_counts(counts, c):
 
 @pytest.mark.slow
 def test_default_cube_cracks_free_faces_and_rises_from_the_bottom():
-    surface = []
-    counts, c = _cube_at_25h(get_scene("cube", "default"), surface)
+    counts, c, s = _cube_at_25h(get_scene("cube", "default"))
     _assert_the_papers_cube_counts(counts, c)
     # ... and cracks that run across the top face, not only cut in from its edges: breaks in
     # its middle, a quarter of the side or more from every edge (measured 89; the diffusion
@@ -66,7 +63,6 @@ def test_default_cube_cracks_free_faces_and_rises_from_the_bottom():
     # one crack or more over each top edge on average (measured 9), one across the top face
     # from edge to edge through its middle (1: the face's cracks are one network) and across
     # half the sides or more (4)
-    s = surface[0]
     assert s.top_edge_crossings >= 4 and s.top_spans >= 1 and s.side_spans >= 2
 
 
@@ -84,7 +80,7 @@ def test_diffusion_cube_with_the_papers_curve_meets_the_cube_criteria():
     cfg = api.change(api.load_scene(Path(__file__).parent.parent / "demos" / "cube_diffusion.json"),
                      hours=25.0)
     assert cfg.drying.model == "diffusion" and cfg.moisture.shrinkage_curve == "paper"
-    _assert_the_papers_cube_counts(*_cube_at_25h(cfg))
+    _assert_the_papers_cube_counts(*_cube_at_25h(cfg)[:2])
 
 
 @pytest.mark.slow
