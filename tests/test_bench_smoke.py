@@ -34,6 +34,11 @@ def test_spring_iteration_matches_numpy_and_writes_csv(tmp_path):
                    - (20 + 36 * nodes_per_spring)) < 1e-9
         # the solver's own PCG was timed too (rates, not judged: a smoke test)
         assert row["device_Msprings_per_s"] > 0 and row["device32_Msprings_per_s"] > 0
+        # and each of its timings beside a bandwidth measured next to it: the median of the
+        # three paired fractions cannot exceed their best, and B is a real measurement
+        for tag in ("device", "device32", "entry", "entry32"):
+            assert row[f"{tag}_paired_fraction_best"] >= row[f"{tag}_paired_fraction"] > 0
+            assert row[f"{tag}_paired_GBps"] > 0
     assert out["bandwidth"]["taichi_check"] == 0.0
     rows = list(csv.DictReader(open(tmp_path / "spring_quick.csv")))
     assert [int(r["n"]) for r in rows] == [4, 6]

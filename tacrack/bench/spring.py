@@ -59,6 +59,24 @@ def _threaded_add(a, b, c, threads: int) -> float:
     return time.perf_counter() - t0
 
 
+class BandwidthProbe:
+    """The machine's bandwidth measured again beside each timing: best of ``repeats`` of
+    numpy's add split over Taichi's threads (``_threaded_add``, STREAM's 24 bytes per element)
+    on arrays kept for the run. A fraction of the floor from one B measured at the start
+    divides a timing by a bandwidth taken in another machine state; this one pairs them."""
+
+    def __init__(self, n_elems: int = 1 << 25, repeats: int = 3):
+        self.b = np.random.default_rng(0).random(n_elems)
+        self.c = np.random.default_rng(1).random(n_elems)
+        self.a = np.empty_like(self.b)
+        self.repeats = repeats
+        self.threads = max(1, int(getattr(ti.cfg, "cpu_max_num_threads", 1) or 1))
+
+    def GBps(self) -> float:
+        t = min(_threaded_add(self.a, self.b, self.c, self.threads) for _ in range(self.repeats))
+        return 24.0 * len(self.a) / t / 1e9
+
+
 def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
     """Best-of-``repeats`` bandwidth [GB/s] (STREAM convention: 24 bytes/element,
     write-allocate not counted) of numpy's one-pass ``a = b + c`` (STREAM's Add: numpy
@@ -397,7 +415,8 @@ def _timed(fn, rz, min_iters: int, min_seconds: float, restart=None):
 
 
 def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: bool = True,
-            min_seconds: float = 1.0, numpy_iters: int = 3) -> dict:
+            min_seconds: float = 1.0, numpy_iters: int = 3,
+            probe: "BandwidthProbe | None" = None) -> dict:
     model = build_model(n)
     nn, ns = model.node_count, model.spring_count
     r0 = np.random.default_rng(1).standard_normal((nn, 3)) * (model.node_fixed_np != 7)[:, None]
@@ -462,15 +481,29 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
     mods = {"f64": model, "f32": m32, "f64_entry": entry_layout(model),
             "f32_entry": entry_layout(m32)}
     best = dict.fromkeys(mods, math.inf)
+    paired = {key: [] for key in mods}  # (seconds per iteration, B beside it) per round
+    b_now = probe.GBps() if probe is not None else None
     for _ in range(3):
         for key, mm in mods.items():
-            best[key] = min(best[key], device_seconds_per_iteration(mm, r0, min_seconds / 2))
+            t = device_seconds_per_iteration(mm, r0, min_seconds / 2)
+            best[key] = min(best[key], t)
+            if probe is not None:
+                b_next = probe.GBps()
+                # the higher of the bandwidths just before and just after: the lower fraction
+                paired[key].append((t, max(b_now, b_next)))
+                b_now = b_next
     for key, tag in (("f64", "device"), ("f32", "device32"), ("f64_entry", "entry"),
                      ("f32_entry", "entry32")):
         nb = iteration_bytes(mods[key])["total"]
         row[f"{tag}_Msprings_per_s"] = ns / best[key] / 1e6
         row[f"{tag}_bandwidth_fraction"] = nb / (bandwidth_GBps * 1e9) / best[key]
         row[f"{tag}_bytes_per_spring"] = nb / ns
+        if paired[key]:
+            fr = [nb / (b * 1e9) / t for t, b in paired[key]]
+            row[f"{tag}_paired_fraction"] = float(np.median(fr))
+            row[f"{tag}_paired_fraction_best"] = max(fr)
+            row[f"{tag}_paired_Msprings_per_s"] = float(np.median([ns / t / 1e6 for t, _ in paired[key]]))
+            row[f"{tag}_paired_GBps"] = float(np.median([b for _, b in paired[key]]))
     if variant:
         var = VariantF32(model)
         rz_v = taichi_start(model, r0)
@@ -497,7 +530,9 @@ COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "fused_Msprings_per
            "device_Msprings_per_s", "device_bandwidth_fraction", "device32_Msprings_per_s",
            "device32_bandwidth_fraction", "entry_Msprings_per_s", "entry_bandwidth_fraction",
            "entry_bytes_per_spring", "entry32_Msprings_per_s", "entry32_bandwidth_fraction",
-           "entry32_bytes_per_spring"]
+           "entry32_bytes_per_spring"] + [
+               f"{tag}_paired_{what}" for tag in ("device", "device32", "entry", "entry32")
+               for what in ("fraction", "fraction_best", "Msprings_per_s", "GBps")]
 
 
 def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
@@ -507,10 +542,12 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
           f"{bw['threads_GBps']:.1f} GB/s ({bw['threads']} threads), "
           f"Taichi triad {bw['taichi_GBps']:.1f} GB/s (max error {bw['taichi_check']:.1e}); "
           f"bandwidth B = {bw['best_GBps']:.1f} GB/s")
+    probe = BandwidthProbe(1 << (22 if quick else 25))
     rows = []
     for n in sizes:
         row = measure(n, bandwidth_GBps=bw["best_GBps"], variant=variant,
-                      min_seconds=0.3 if quick else 2.0, numpy_iters=1 if quick else 3)
+                      min_seconds=0.3 if quick else 2.0, numpy_iters=1 if quick else 3,
+                      probe=probe)
         rows.append(row)
     print()
     print("inner PCG iteration (tangent_apply + cg_step + cg_direction), f64, "
@@ -554,6 +591,18 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
                   f"{r[b + '_Msprings_per_s']:>8.1f} {r[b + '_bandwidth_fraction']:>8.2f} "
                   f"{r[b + '_bytes_per_spring']:>8.1f} "
                   f"{r[b + '_Msprings_per_s'] / r[a + '_Msprings_per_s']:>7.2f}")
+    print()
+    print("the same PCG, each of its 3 timings paired with the bandwidth measured just before and "
+          "just after it (the higher of the two), medians over the 3 rounds")
+    print("(of floor = (bytes / B beside it) / its time: both in one machine state)")
+    print(f"{'n':>4} {'setting':>10} {'M/s':>8} {'B GB/s':>7} {'of floor':>8} {'best':>6}")
+    for r in rows:
+        for name, tag in (("f64 spring", "device"), ("f32 spring", "device32"),
+                          ("f64 entry", "entry"), ("f32 entry", "entry32")):
+            if f"{tag}_paired_fraction" in r:
+                print(f"{r['n']:>4} {name:>10} {r[tag + '_paired_Msprings_per_s']:>8.1f} "
+                      f"{r[tag + '_paired_GBps']:>7.1f} {r[tag + '_paired_fraction']:>8.2f} "
+                      f"{r[tag + '_paired_fraction_best']:>6.2f}")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         name = "spring_quick.csv" if quick else "spring.csv"
