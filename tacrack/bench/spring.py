@@ -77,7 +77,8 @@ class BandwidthProbe:
         return 24.0 * len(self.a) / t / 1e9
 
 
-def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
+def stream_triad(n_elems: int = 1 << 25, repeats: int = 5,
+                 probe: BandwidthProbe | None = None) -> dict:
     """Best-of-``repeats`` bandwidth [GB/s] (STREAM convention: 24 bytes/element,
     write-allocate not counted) of numpy's one-pass ``a = b + c`` (STREAM's Add: numpy
     has no one-pass triad; a two-pass ``b + s*c`` would move 40 bytes) on one thread and
@@ -85,15 +86,15 @@ def stream_triad(n_elems: int = 1 << 25, repeats: int = 5) -> dict:
     threads can draw; one thread alone draws less, so a floor from it would be too low),
     and of a Taichi triad kernel ``a = b + s c`` over ndarrays (slower here than either:
     Taichi's loop does not stream at the machine's rate)."""
-    b = np.random.default_rng(0).random(n_elems)
-    c = np.random.default_rng(1).random(n_elems)
-    a = np.empty_like(b)
+    probe = probe or BandwidthProbe(n_elems, repeats)
+    a, b, c = probe.a, probe.b, probe.c
+    n_elems = len(a)
     best_np = math.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
         np.add(b, c, out=a)
         best_np = min(best_np, time.perf_counter() - t0)
-    threads = max(1, int(getattr(ti.cfg, "cpu_max_num_threads", 1) or 1))
+    threads = probe.threads
     best_th = min(_threaded_add(a, b, c, threads) for _ in range(repeats))
     ta, tb, tc = (ti.ndarray(ti.f64, shape=n_elems) for _ in range(3))
     tb.from_numpy(b)
@@ -537,12 +538,12 @@ COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "fused_Msprings_per
 
 def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
         variant: bool = True) -> dict:
-    bw = stream_triad(1 << (22 if quick else 25), repeats=3 if quick else 5)
+    probe = BandwidthProbe(1 << (22 if quick else 25))
+    bw = stream_triad(repeats=3 if quick else 5, probe=probe)
     print(f"STREAM-like: numpy add {bw['numpy_GBps']:.1f} GB/s (1 thread), "
           f"{bw['threads_GBps']:.1f} GB/s ({bw['threads']} threads), "
           f"Taichi triad {bw['taichi_GBps']:.1f} GB/s (max error {bw['taichi_check']:.1e}); "
           f"bandwidth B = {bw['best_GBps']:.1f} GB/s")
-    probe = BandwidthProbe(1 << (22 if quick else 25))
     rows = []
     for n in sizes:
         row = measure(n, bandwidth_GBps=bw["best_GBps"], variant=variant,
