@@ -12,6 +12,8 @@ outer layer dried to 15 h, so ha != 0 and k varies), beside:
 - a STREAM-like triad (numpy and a Taichi kernel, the better is the machine's
   bandwidth B); the iteration's compulsory traffic (every array it touches
   read once, every array it writes written once) over B is the floor;
+- the same floor again with B measured just before and just after each timing of the
+  solver's PCG (``BandwidthProbe``), so time and bandwidth come from one machine state;
 - the PCG the solver runs (``kernels.cg_iterations_dev``) in f64 and f32 storage, each with
   the tangent read per spring and per adjacency entry (``solver.tangent_layout``);
 - a variant tangent kernel (``--variant``): per-CSR-entry coefficients in f32
