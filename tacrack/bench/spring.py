@@ -62,25 +62,23 @@ def _threaded_add(a, b, c, threads: int) -> float:
 
 
 class BandwidthProbe:
-    """The machine's bandwidth measured again beside each timing: best of ``repeats`` of
-    numpy's add split over Taichi's threads (``_threaded_add``, STREAM's 24 bytes per element)
-    on arrays kept for the run. A fraction of the floor from one B measured at the start
+    """The machine's bandwidth, measured at the start and again beside each timing: best of
+    ``repeats`` of numpy's add split over Taichi's threads (``_threaded_add``, STREAM's 24
+    bytes per element) on arrays kept for the run. A fraction of the floor from one B measured at the start
     divides a timing by a bandwidth taken in another machine state; this one pairs them."""
 
-    def __init__(self, n_elems: int = 1 << 25, repeats: int = 3):
+    def __init__(self, n_elems: int = 1 << 25):
         self.b = np.random.default_rng(0).random(n_elems)
         self.c = np.random.default_rng(1).random(n_elems)
         self.a = np.empty_like(self.b)
-        self.repeats = repeats
         self.threads = max(1, int(getattr(ti.cfg, "cpu_max_num_threads", 1) or 1))
 
-    def GBps(self) -> float:
-        t = min(_threaded_add(self.a, self.b, self.c, self.threads) for _ in range(self.repeats))
+    def GBps(self, repeats: int = 3) -> float:
+        t = min(_threaded_add(self.a, self.b, self.c, self.threads) for _ in range(repeats))
         return 24.0 * len(self.a) / t / 1e9
 
 
-def stream_triad(n_elems: int = 1 << 25, repeats: int = 5,
-                 probe: BandwidthProbe | None = None) -> dict:
+def stream_triad(probe: BandwidthProbe, repeats: int = 5) -> dict:
     """Best-of-``repeats`` bandwidth [GB/s] (STREAM convention: 24 bytes/element,
     write-allocate not counted) of numpy's one-pass ``a = b + c`` (STREAM's Add: numpy
     has no one-pass triad; a two-pass ``b + s*c`` would move 40 bytes) on one thread and
@@ -88,7 +86,6 @@ def stream_triad(n_elems: int = 1 << 25, repeats: int = 5,
     threads can draw; one thread alone draws less, so a floor from it would be too low),
     and of a Taichi triad kernel ``a = b + s c`` over ndarrays (slower here than either:
     Taichi's loop does not stream at the machine's rate)."""
-    probe = probe or BandwidthProbe(n_elems, repeats)
     a, b, c = probe.a, probe.b, probe.c
     n_elems = len(a)
     best_np = math.inf
@@ -96,8 +93,7 @@ def stream_triad(n_elems: int = 1 << 25, repeats: int = 5,
         t0 = time.perf_counter()
         np.add(b, c, out=a)
         best_np = min(best_np, time.perf_counter() - t0)
-    threads = probe.threads
-    best_th = min(_threaded_add(a, b, c, threads) for _ in range(repeats))
+    threads_GBps = probe.GBps(repeats)
     ta, tb, tc = (ti.ndarray(ti.f64, shape=n_elems) for _ in range(3))
     tb.from_numpy(b)
     tc.from_numpy(c)
@@ -112,8 +108,8 @@ def stream_triad(n_elems: int = 1 << 25, repeats: int = 5,
     check = float(np.max(np.abs(ta.to_numpy() - (b + 3.0 * c))))
     bytes_ = 24.0 * n_elems
     return {"numpy_GBps": bytes_ / best_np / 1e9, "taichi_GBps": bytes_ / best_ti / 1e9,
-            "threads_GBps": bytes_ / best_th / 1e9, "threads": threads,
-            "best_GBps": max(bytes_ / best_np, bytes_ / best_ti, bytes_ / best_th) / 1e9,
+            "threads_GBps": threads_GBps, "threads": probe.threads,
+            "best_GBps": max(bytes_ / best_np / 1e9, bytes_ / best_ti / 1e9, threads_GBps),
             "taichi_check": check, "elements": n_elems}
 
 
@@ -541,7 +537,7 @@ COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "fused_Msprings_per
 def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
         variant: bool = True) -> dict:
     probe = BandwidthProbe(1 << (22 if quick else 25))
-    bw = stream_triad(repeats=3 if quick else 5, probe=probe)
+    bw = stream_triad(probe, repeats=3 if quick else 5)
     print(f"STREAM-like: numpy add {bw['numpy_GBps']:.1f} GB/s (1 thread), "
           f"{bw['threads_GBps']:.1f} GB/s ({bw['threads']} threads), "
           f"Taichi triad {bw['taichi_GBps']:.1f} GB/s (max error {bw['taichi_check']:.1e}); "
