@@ -93,6 +93,16 @@ class DryingConfig:
     stretch as in 'fixed' (the same strength at any h), but past it a spring softens in
     ``softening_teeth`` steps before it breaks, with the ductility that keeps the energy per
     unit crack area of the paper's cell (a crack band; docs/fracture.md)"""
+    break_stretch: str = "natural"
+    """the stretch compared with the threshold: 'natural', the length over the natural (dried)
+    length, l / (L0 A), a geometric stretch (the paper's, as it measured C); 'elastic', the
+    stretch that loads the spring, 1 + (l - L) / (L0 A): it breaks when its tension k (l - L)
+    passes what a spring pulled from its natural length to its threshold carries (the press
+    test's breaking force); 'either', the larger of the two: a spring breaks at the paper's
+    geometric stretch, or sooner where it carries more than that force. All three are the
+    same wherever L = L0 A (the total law always; the incremental law until a spring
+    stiffens while deformed, which moves L: docs/fracture.md, "A spring that stiffened while
+    compressed")"""
     gauge_length: float = 0.4
     """[cm] the gauge of threshold_scaling = 'gauge' (default: the paper's cell, where the
     gauge is the spring itself)"""
@@ -376,6 +386,7 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "hold_sides": "bool",
         "model": "surface | diffusion",
         "threshold_scaling": "fixed | energy | gauge | cohesive",
+        "break_stretch": "natural | elastic | either",
         "gauge_length": "float (0, 1e4]",
         "gauge_fit": "nearest | exact",
         "gauge_band": "float [0, 1e4]",

@@ -185,7 +185,16 @@ class GaugeThresholds:
             state.set(name, value)
         state.sync()
         self.lattice, self.state = lat, state
-        self.offsets, self.members = g.offsets, g.members
+        self.offsets, self.members, self.weight = g.offsets, g.members, g.weight
+        if dry.break_stretch != "natural":  # the chains' rest drift (``kernels.spring_geometry``)
+            import taichi as ti
+            for name, dtype, value in (("gauge_offset", ti.i32, g.offsets),
+                                       ("gauge_member", ti.i32, g.members),
+                                       ("gauge_weight", ti.f64, g.weight)):
+                arr = ti.ndarray(dtype, shape=len(value))
+                arr.from_numpy(np.ascontiguousarray(value, dtype=np.int32 if dtype == ti.i32
+                                                    else np.float64))
+                setattr(model.dev, name, arr)
 
     def cut(self, dead: np.ndarray):
         """Springs whose gauge chain holds a spring that just stopped carrying load measure

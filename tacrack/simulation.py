@@ -374,7 +374,8 @@ class Simulation:
         snap = snapshot_dict(self.model, self.state, fragments=self.fragment_count(),
                              broken=broken, released=self.released_count,
                              breaks=self.result.breaks, falls=self.result.falls)
-        if self.config.drying.gauge_band > 0:  # a criterion no numpy of the frame recomputes
+        if self.config.drying.gauge_band > 0 or self.config.drying.break_stretch != "natural":
+            # a criterion no numpy of the frame recomputes (a band's mean; the rests' drift)
             snap["spring_ratio"] = self.mech.ratio()
         return snap
 

@@ -84,7 +84,9 @@ class GaugeChains(NamedTuple):
     b[s] (whole springs) and on, by the fractions wa[s] and wb[s], along the next springs to
     the nodes a2[s] and b2[s]; its rest length is rest[s]; it holds the springs
     members[offsets[s]:offsets[s+1]] (s itself and any counted in part). With whole springs
-    only (``fit = 'nearest'``) wa = wb = 0 and a2 = a, b2 = b."""
+    only (``fit = 'nearest'``) wa = wb = 0 and a2 = a, b2 = b. ``weight`` (aligned with
+    ``members``): how much of each member the chain holds, 1 for a whole spring, wa or wb for
+    a part spring (``drying.break_stretch``: the chain's rest drift)."""
     a: np.ndarray
     b: np.ndarray
     rest: np.ndarray
@@ -94,6 +96,7 @@ class GaugeChains(NamedTuple):
     b2: np.ndarray
     wa: np.ndarray
     wb: np.ndarray
+    weight: np.ndarray
 
 
 def gauge_points(x, a, b, a2, b2, wa, wb):
@@ -103,6 +106,10 @@ def gauge_points(x, a, b, a2, b2, wa, wb):
     pa, pb = x[a], x[b]
     return pa + wa[:, None] * (x[a2] - pa), pb + wb[:, None] * (x[b2] - pb)
 
+
+BREAK_STRETCHES = ("natural", "elastic", "either")
+"""``drying.break_stretch``, in the order the geometry kernel numbers them: the stretch over
+the natural length, the stretch that loads the spring, or the larger of the two"""
 
 GAUGE_FITS = ("nearest", "exact")
 """``drying.gauge_fit``: how a gauge chain meets the gauge length"""
@@ -158,7 +165,7 @@ def gauge_chains(lattice, gauge_length: float, fit: str = "nearest") -> GaugeCha
     k = k.astype(np.int64)
     a, b = sn[:, 0].copy(), sn[:, 1].copy()
     a2, b2, wa, wb = a.copy(), b.copy(), np.zeros(ns), np.zeros(ns)
-    owners, members = [np.arange(ns)], [np.arange(ns)]
+    owners, members, weights = [np.arange(ns)], [np.arange(ns)], [np.ones(ns)]
 
     def step_from(end, sign):
         g = grid[end] + sign * e + 1
@@ -175,6 +182,7 @@ def gauge_chains(lattice, gauge_length: float, fit: str = "nearest") -> GaugeCha
             ok = active & (step < k) & (spr >= 0)
             owners.append(np.nonzero(ok)[0])
             members.append(spr[ok])
+            weights.append(np.ones(int(ok.sum())))
             end[ok] = nxt[ok]
             took[ok] += 1
             active &= ok
@@ -185,16 +193,18 @@ def gauge_chains(lattice, gauge_length: float, fit: str = "nearest") -> GaugeCha
             ok = want & (spr >= 0)
             owners.append(np.nonzero(ok)[0])
             members.append(spr[ok])
+            weights.append(frac[ok])
             far[ok] = nxt[ok]
             w[ok] = frac[ok]
         far[w == 0.0] = end[w == 0.0]
     pa, pb = gauge_points(lattice.node_position, a, b, a2, b2, wa, wb)
     rest = np.linalg.norm(pb - pa, axis=1)
     owner, member = np.concatenate(owners), np.concatenate(members)
+    weight = np.concatenate(weights)
     srt = np.lexsort((member, owner))
     offsets = np.zeros(ns + 1, dtype=np.int64)
     np.cumsum(np.bincount(owner, minlength=ns), out=offsets[1:])
-    return GaugeChains(a, b, rest, offsets, member[srt], a2, b2, wa, wb)
+    return GaugeChains(a, b, rest, offsets, member[srt], a2, b2, wa, wb, weight[srt])
 
 
 def chains_through(offsets, members, springs) -> np.ndarray:

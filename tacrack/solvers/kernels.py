@@ -151,7 +151,8 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
                     spring_ha: nd, spring_hb: nd, spring_energy: nd, spring_ratio: nd,
                     clamp: ti.i32, gauge_a: nd, gauge_b: nd, gauge_rest: nd, use_gauge: ti.i32,
                     gauge_a2: nd, gauge_b2: nd, gauge_wa: nd, gauge_wb: nd,
-                    tooth: nd, tooth_strain: nd, tooth_stiffness: nd, use_teeth: ti.i32):
+                    tooth: nd, tooth_strain: nd, tooth_stiffness: nd, use_teeth: ti.i32,
+                    elastic: ti.i32, gauge_off: nd, gauge_mem: nd, gauge_w: nd):
     """Per spring: direction, tension, energy, stretch/threshold ratio and the
     tangent K_s = ha I + hb d d^T with ha = k (1 - L/l), hb = k - ha: the exact
     Hessian, or with ``clamp`` = 1 ha = k max(0, 1 - L/l), which keeps the tangent
@@ -163,7 +164,11 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
     (drying.gauge_fit = 'exact'). With ``use_teeth`` = 1 a spring on
     tooth t of its saw-tooth (drying.threshold_scaling = 'cohesive') has the stiffness
     k tooth_stiffness[t] and the critical strain (C - 1) tooth_strain[t]
-    (tacrack.physics.fracture.teeth_tables)."""
+    (tacrack.physics.fracture.teeth_tables). ``elastic`` (drying.break_stretch): 0 the stretch
+    over the natural length as above; 1 less the drift of the rest from the natural length,
+    (L - L0 A) / (L0 A), the stretch that loads the spring (over a gauge chain, the drifts of
+    its members, gauge_w[q] of member gauge_mem[q] for q in gauge_off[s]..gauge_off[s+1],
+    over the chain's natural length); 2 the larger of the two (the drift where negative)."""
     for s in spring_alive:
         if spring_alive[s] != 0:
             i, j = spring_nodes[s, 0], spring_nodes[s, 1]
@@ -186,17 +191,35 @@ def spring_geometry(x: nd, spring_nodes: nd, spring_alive: nd, spring_breakable:
             spring_ha[s] = _stored(spring_ha, ha)
             spring_hb[s] = _stored(spring_hb, k - ha)
             # stretch over the natural (dried) length L0 A, over the threshold; springs that
-            # cannot break (both ends held) report 0
+            # cannot break (both ends held) report 0. ``elastic`` = 1 (drying.break_stretch =
+            # 'elastic'): less the rest's drift from the natural length, (L - L0 A) / (L0 A)
+            natural = spring_rest0[s] * spring_ratio_a[s]
+            drift = 0.0
+            if elastic != 0:
+                drift = spring_rest[s] / natural - 1.0
+                if use_gauge != 0:  # a chain: its members' drifts, as much of each as it holds
+                    own = (gauge_a[s] == i) & (gauge_b[s] == j)
+                    if use_gauge == 2:
+                        own = own & (gauge_wa[s] == 0.0) & (gauge_wb[s] == 0.0)
+                    if own == 0:
+                        total = 0.0
+                        for q in range(gauge_off[s], gauge_off[s + 1]):
+                            m = gauge_mem[q]
+                            total += gauge_w[q] * (spring_rest[m]
+                                                   - spring_rest0[m] * spring_ratio_a[m])
+                        drift = total / (gauge_rest[s] * spring_ratio_a[s])
+                if elastic == 2:  # 'either': the larger of the two stretches
+                    drift = ti.min(drift, 0.0)
             if use_gauge != 0:
                 pa, pb = x[gauge_a[s]], x[gauge_b[s]]
                 if use_gauge == 2:  # the part springs at the chain's ends
                     pa += gauge_wa[s] * (x[gauge_a2[s]] - pa)
                     pb += gauge_wb[s] * (x[gauge_b2[s]] - pb)
                 glen = (pb - pa).norm()
-                spring_ratio[s] = (glen / (gauge_rest[s] * spring_ratio_a[s]) / threshold
+                spring_ratio[s] = ((glen / (gauge_rest[s] * spring_ratio_a[s]) - drift) / threshold
                                    * spring_breakable[s])
             else:
-                spring_ratio[s] = (length / (spring_rest0[s] * spring_ratio_a[s]) / threshold
+                spring_ratio[s] = ((length / natural - drift) / threshold
                                    * spring_breakable[s])
         else:
             _dead_spring(s, spring_dir, spring_tension, spring_ha, spring_hb, spring_energy,

@@ -15,6 +15,7 @@ import numpy as np
 import taichi as ti
 
 from tacrack.model import Model
+from tacrack.physics.fracture import BREAK_STRETCHES
 from tacrack.physics.moisture import SHRINKAGE_CURVES
 from tacrack.solvers import kernels as K
 from tacrack.solvers import graphs
@@ -83,6 +84,7 @@ class Mechanics:
         self._no_moisture = None
         self._no_gauge = None
         self._no_teeth = None
+        self._no_chains = None
         self._hold = None
         """(device mask, free count) of a solve with more nodes held (``holding``), or None"""
         self._hold_dev = None
@@ -175,7 +177,7 @@ class Mechanics:
                       m.spring_rest0, d["spring_ratio_a"], d["spring_threshold"],
                       self.spring_dir, self.spring_tension, self.spring_ha, self.spring_hb,
                       self.spring_energy, self.spring_ratio, int(clamp), *self._gauge_args(),
-                      *self._teeth_args())
+                      *self._teeth_args(), *self._drift_args())
         if self._band is not None:
             off, mem, raw = self._band
             graphs.launch(K.band_raw, self.spring_ratio, d["spring_threshold"], raw)
@@ -221,6 +223,19 @@ class Mechanics:
                     d["spring_gauge_a2"], d["spring_gauge_b2"], d["spring_gauge_wa"],
                     d["spring_gauge_wb"])
         return d["spring_gauge_a"], d["spring_gauge_b"], d["spring_gauge_rest"], 1, ni, ni, nf, nf
+
+    def _drift_args(self):
+        """(drying.break_stretch as the geometry kernel numbers it, the gauge chains' offsets,
+        members and member weights) for the geometry kernel; the chains are there only with
+        a gauge and a criterion other than 'natural' (``drying.GaugeThresholds``)."""
+        mode = BREAK_STRETCHES.index(self.model.config.drying.break_stretch)
+        m = self.model.dev
+        if hasattr(m, "gauge_offset"):
+            return mode, m.gauge_offset, m.gauge_member, m.gauge_weight
+        if self._no_chains is None:
+            self._no_chains = (ti.ndarray(ti.i32, shape=1), ti.ndarray(ti.i32, shape=1),
+                               ti.ndarray(ti.f64, shape=1))
+        return (mode, *self._no_chains)
 
     def _teeth_args(self):
         """(tooth of each spring, tooth strains, tooth stiffnesses, use them) for the geometry
