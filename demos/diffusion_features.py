@@ -2,7 +2,7 @@
 (``analysis.cube_cracks``, ``analysis.plate_cracks``; tests/test_scenes.py), for a run with
 any scene changes: docs/fracture.md, "The paper's features with the diffusion model".
 
-    python demos/diffusion_features.py cube|plate [--preset P] [--hours H] [KEY=VALUE ...]
+    python demos/diffusion_features.py cube|plate [--preset P] [--hours H] [--section X] [KEY=VALUE ...]
 
 e.g. the cube with the diffusion model and the diffusivity pinned by its onset:
     python demos/diffusion_features.py cube --hours 60 drying.model=diffusion \\
@@ -16,7 +16,8 @@ top face's breaks in its middle (farther than a quarter of its side from every e
 the plate, fragments, tip sag, the breaks within half a thickness of the table edge,
 elsewhere, the fraction of the width they span, and the ligament: the fewest intact springs
 whose breaking would cut the plate in two, over their number at 0 h (``analysis.ligament``;
-0 once it is in two).
+0 once it is in two), and the first frame whose ligament is 0 (frames come every hour and
+after a drying step that breaks a burst of springs, ``burst_breaks``).
 """
 from __future__ import annotations
 
@@ -33,6 +34,10 @@ def main(argv=None) -> int:
     ap.add_argument("scene", choices=("cube", "plate"))
     ap.add_argument("--preset", default="default", help="scene preset (default: default)")
     ap.add_argument("--hours", type=float, default=None, help="drying hours (default: the scene's)")
+    ap.add_argument("--section", type=float, default=None, metavar="X",
+                    help="plate: at the end, print every intact spring crossing the plane x = X "
+                         "(rest coordinates, cm): its stretch over its natural length, the "
+                         "stretch that loads it, its threshold and its tension")
     ap.add_argument("changes", nargs="*", metavar="KEY=VALUE")
     args = ap.parse_intermixed_args(argv)
     if any("=" not in c for c in args.changes):
@@ -88,7 +93,35 @@ def main(argv=None) -> int:
             print(f"{t:6.1f} h  broken {int(b.sum()):6d}  fragments {f.fragments}  sag "
                   f"{f.tip_sag_cm:.3f} cm  near edge {pc.breaks_near_edge}  elsewhere "
                   f"{pc.breaks_elsewhere}  across {pc.across_fraction:.2f}  ligament {left:.3f}")
+    if args.scene == "plate" and args.section is not None:
+        _print_section(sim, args.section)
+    if args.scene == "plate":  # the first frame whose ends are apart
+        two = next((t for t in sorted(alive) if ligament(lat.spring_nodes, alive[t], *ends) == 0),
+                   None)
+        print(f"in two: {'never' if two is None else f'{two:g} h (the first frame with its ends apart)'}")
     return 0
+
+
+def _print_section(sim, at: float):
+    """The intact springs crossing the plane x = ``at`` (rest coordinates) at the run's end:
+    natural stretch l / (L0 A) (the paper's criterion), loading stretch 1 + (l - L) / (L0 A)
+    (its tension over k L0 A), both over the threshold, and the tension k (l - L)."""
+    import numpy as np
+    st, lat, x0 = sim.state, sim.lattice, sim.model.x_rest
+    sn, L0 = lat.spring_nodes, lat.spring_rest_length
+    x, rest, k = st.pull("x"), st.pull("spring_rest"), st.pull("spring_k")
+    a, thr = st.pull("spring_ratio_a"), st.pull("spring_threshold")
+    lo, hi = np.minimum(x0[sn[:, 0], 0], x0[sn[:, 1], 0]), np.maximum(x0[sn[:, 0], 0], x0[sn[:, 1], 0])
+    cross = np.nonzero((lo < at) & (hi > at) & st.spring_alive)[0]
+    print(f"section x = {at:g} cm at {sim.t:g} h: {len(cross)} intact springs of "
+          f"{int(((lo < at) & (hi > at)).sum())}")
+    for s in cross:
+        length = float(np.linalg.norm(x[sn[s, 1]] - x[sn[s, 0]]))
+        natural = L0[s] * a[s]
+        geo, load = length / natural, 1.0 + (length - rest[s]) / natural
+        print(f"  {x0[sn[s, 0]].round(3).tolist()} - {x0[sn[s, 1]].round(3).tolist()}  L0 A "
+              f"{natural:.4f}  L {rest[s]:.4f}  l {length:.4f}  natural {geo:.4f}  loading "
+              f"{load:.4f}  threshold {thr[s]:.4f}  tension {k[s] * (length - rest[s]):.0f} dyn")
 
 
 if __name__ == "__main__":

@@ -85,7 +85,26 @@ def test_diffusion_cube_with_the_papers_curve_meets_the_cube_criteria():
 
 @pytest.mark.slow
 def test_default_plate_sags_cracks_at_the_table_edge_and_breaks():
-    cfg = get_scene("plate", "default")
+    _assert_the_papers_plate(get_scene("plate", "default"))
+
+
+@pytest.mark.slow
+def test_diffusion_plate_breaks_in_two_at_the_table_edge():
+    # demos/plate_diffusion.json: the moisture model with the cube's law (the paper's curve,
+    # D = 4e-6 cm^2/s) at h = 0.125, and the criterion that also breaks a spring carrying more
+    # than the press test's breaking force (drying.break_stretch = 'either'). With the paper's
+    # geometric criterion alone the same plate hangs on by 13 % of its section from 20 h on,
+    # its bottom springs stiffened while compressed by the sag (docs/fracture.md, "A spring
+    # that stiffened while compressed")
+    from pathlib import Path
+    from tacrack import api
+    cfg = api.change(api.load_scene(Path(__file__).parent.parent / "demos" / "plate_diffusion.json"),
+                     hours=25.0)
+    assert cfg.drying.model == "diffusion" and cfg.drying.break_stretch == "either"
+    _assert_the_papers_plate(cfg)
+
+
+def _assert_the_papers_plate(cfg):
     sim = Simulation(cfg)
     broken = {}
     sim.run(on_frame=lambda f: broken.__setitem__(f.time_h, sim.state.spring_broken.copy()))
