@@ -52,6 +52,7 @@ def main(argv=None) -> int:
     from tacrack.analysis import cube_cracks, ligament, plate_cracks
     from tacrack.config import ConfigError
     from tacrack.scenes import get_scene, with_changes
+    from tacrack.physics.topology import fragments
     from tacrack.simulation import Simulation
     try:
         base = get_scene(args.scene, args.preset)
@@ -95,9 +96,11 @@ def main(argv=None) -> int:
                   f"{pc.breaks_elsewhere}  across {pc.across_fraction:.2f}  ligament {left:.3f}")
     if args.scene == "plate" and args.section is not None:
         _print_section(sim, args.section)
-    if args.scene == "plate":  # the first frame whose ends are apart
-        two = next((t for t in sorted(alive) if ligament(lat.spring_nodes, alive[t], *ends) == 0),
-                   None)
+    if args.scene == "plate":  # the first frame whose ends no intact springs join
+        def apart(t):
+            lab = fragments(lat.node_count, lat.spring_nodes, alive[t])
+            return not np.isin(lab[ends[0]], lab[ends[1]]).any()
+        two = next((t for t in sorted(alive) if apart(t)), None)
         print(f"in two: {'never' if two is None else f'{two:g} h (the first frame with its ends apart)'}")
     return 0
 
