@@ -39,6 +39,11 @@ def test_spring_iteration_matches_numpy_and_writes_csv(tmp_path):
         for tag in ("device", "device32", "entry", "entry32"):
             assert row[f"{tag}_paired_fraction_best"] >= row[f"{tag}_paired_fraction"] > 0
             assert row[f"{tag}_paired_GBps"] > 0
+            # the cores' speed beside it, and the steal share of the machine's ticks (a share,
+            # or NaN where /proc/stat is not there or no tick passed)
+            assert row[f"{tag}_paired_Gsteps"] > 0
+            steal = row[f"{tag}_paired_steal"]
+            assert math.isnan(steal) or 0.0 <= steal <= 1.0
     assert out["bandwidth"]["taichi_check"] == 0.0
     rows = list(csv.DictReader(open(tmp_path / "spring_quick.csv")))
     assert [int(r["n"]) for r in rows] == [4, 6]
@@ -150,3 +155,16 @@ def test_multigrid_bench_variants_reach_the_solver():
         row = mgb.run_one(8, 0.5, "multigrid", **kw)
         assert row["additive"] == additive
         assert row["cg"] > 0
+
+
+def test_compute_probe_runs_its_chains():
+    """The probe's chains really run: each task t ends at the closed form of v <- a v + b
+    iterated n times from v0 = 1e-3 t, v0 a^n + b (1 - a^n) / (1 - a) (round-off of n = 1000
+    steps of numbers of order 1: 1e-12 relative)."""
+    from tacrack.bench.spring import ComputeProbe
+    probe = ComputeProbe(iters=1000)
+    assert probe.Gsteps(repeats=1) > 0
+    a, b, n = 0.9999999, 1e-7, 1000
+    v0 = 1e-3 * np.arange(probe.out.shape[0])
+    want = v0 * a ** n + b * (1 - a ** n) / (1 - a)
+    assert np.allclose(probe.out.to_numpy(), want, rtol=1e-12, atol=1e-15)

@@ -78,6 +78,60 @@ class BandwidthProbe:
         return 24.0 * len(self.a) / t / 1e9
 
 
+@ti.kernel
+def _spin(out: nd, iters: ti.i32):
+    """A chain of dependent multiply-adds per task, in registers: compute-bound, no memory."""
+    for t in out:
+        v = 1e-3 * t
+        for _ in range(iters):
+            v = v * 0.9999999 + 1e-7
+        out[t] = v
+
+
+class ComputeProbe:
+    """The cores' own speed beside each timing: best of ``repeats`` of ``_spin`` over 64 tasks
+    per thread, in G chain steps per second. It touches no memory, so where a timing is slow
+    while this probe is not, the cores ran at their speed and the time went elsewhere (memory,
+    caches, scheduling); where both are slow, the cores were (their clock, or time taken by
+    other tenants of the machine: ``steal_ticks``)."""
+
+    def __init__(self, iters: int = 1 << 17):
+        self.threads = max(1, int(getattr(ti.cfg, "cpu_max_num_threads", 1) or 1))
+        self.out = ti.ndarray(ti.f64, shape=64 * self.threads)
+        self.iters = iters
+        _spin(self.out, 8)  # compiled outside the timings
+        ti.sync()
+
+    def Gsteps(self, repeats: int = 3) -> float:
+        best = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            _spin(self.out, self.iters)
+            ti.sync()
+            best = min(best, time.perf_counter() - t0)
+        return self.out.shape[0] * self.iters / best / 1e9
+
+
+def steal_ticks() -> tuple[int, int] | None:
+    """(steal, total) CPU ticks of the whole machine so far, from /proc/stat (Linux; None
+    elsewhere): the steal column counts the time a hypervisor ran others on our CPUs."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = fh.readline().split()
+    except OSError:
+        return None
+    if not fields or fields[0] != "cpu" or len(fields) < 9:
+        return None
+    ticks = [int(f) for f in fields[1:]]
+    return ticks[7], sum(ticks[:8])
+
+
+def _steal_share(before, after) -> float:
+    if before is None or after is None or after[1] <= before[1]:
+        return math.nan
+    return (after[0] - before[0]) / (after[1] - before[1])
+
+
 def stream_triad(probe: BandwidthProbe, repeats: int = 5) -> dict:
     """Best-of-``repeats`` bandwidth [GB/s] (STREAM convention: 24 bytes/element,
     write-allocate not counted) of numpy's one-pass ``a = b + c`` (STREAM's Add: numpy
@@ -415,7 +469,7 @@ def _timed(fn, rz, min_iters: int, min_seconds: float, restart=None):
 
 def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: bool = True,
             min_seconds: float = 1.0, numpy_iters: int = 3,
-            probe: "BandwidthProbe | None" = None) -> dict:
+            probe: "BandwidthProbe | None" = None, compute: "ComputeProbe | None" = None) -> dict:
     model = build_model(n)
     nn, ns = model.node_count, model.spring_count
     r0 = np.random.default_rng(1).standard_normal((nn, 3)) * (model.node_fixed_np != 7)[:, None]
@@ -481,16 +535,24 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
             "f32_entry": entry_layout(m32)}
     best = dict.fromkeys(mods, math.inf)
     paired = {key: [] for key in mods}  # (seconds per iteration, B beside it) per round
+    beside = {key: [] for key in mods}  # (compute speed beside it, steal share during it)
     b_now = probe.GBps() if probe is not None else None
+    c_now = compute.Gsteps() if compute is not None else None
     for _ in range(3):
         for key, mm in mods.items():
+            ticks = steal_ticks()
             t = device_seconds_per_iteration(mm, r0, min_seconds / 2)
+            steal = _steal_share(ticks, steal_ticks())
             best[key] = min(best[key], t)
             if probe is not None:
                 b_next = probe.GBps()
                 # the higher of the bandwidths just before and just after: the lower fraction
                 paired[key].append((t, max(b_now, b_next)))
                 b_now = b_next
+            if compute is not None:
+                c_next = compute.Gsteps()
+                beside[key].append((max(c_now, c_next), steal))
+                c_now = c_next
     for key, tag in (("f64", "device"), ("f32", "device32"), ("f64_entry", "entry"),
                      ("f32_entry", "entry32")):
         nb = iteration_bytes(mods[key])["total"]
@@ -503,6 +565,10 @@ def measure(n: int, *, bandwidth_GBps: float, check_iters: int = 3, variant: boo
             row[f"{tag}_paired_fraction_best"] = max(fr)
             row[f"{tag}_paired_Msprings_per_s"] = float(np.median([ns / t / 1e6 for t, _ in paired[key]]))
             row[f"{tag}_paired_GBps"] = float(np.median([b for _, b in paired[key]]))
+        if beside[key]:
+            row[f"{tag}_paired_Gsteps"] = float(np.median([c for c, _ in beside[key]]))
+            steals = [st for _, st in beside[key] if math.isfinite(st)]
+            row[f"{tag}_paired_steal"] = max(steals) if steals else math.nan
     if variant:
         var = VariantF32(model)
         rz_v = taichi_start(model, r0)
@@ -531,7 +597,8 @@ COLUMNS = ["n", "nodes", "springs", "taichi_Msprings_per_s", "fused_Msprings_per
            "entry_bytes_per_spring", "entry32_Msprings_per_s", "entry32_bandwidth_fraction",
            "entry32_bytes_per_spring"] + [
                f"{tag}_paired_{what}" for tag in ("device", "device32", "entry", "entry32")
-               for what in ("fraction", "fraction_best", "Msprings_per_s", "GBps")]
+               for what in ("fraction", "fraction_best", "Msprings_per_s", "GBps", "Gsteps",
+                            "steal")]
 
 
 def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
@@ -542,11 +609,14 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
           f"{bw['threads_GBps']:.1f} GB/s ({bw['threads']} threads), "
           f"Taichi triad {bw['taichi_GBps']:.1f} GB/s (max error {bw['taichi_check']:.1e}); "
           f"bandwidth B = {bw['best_GBps']:.1f} GB/s")
+    compute = ComputeProbe(1 << (14 if quick else 17))
+    print(f"cores: {compute.Gsteps():.2f} G dependent multiply-add steps/s on {compute.threads} "
+          f"threads (ComputeProbe)")
     rows = []
     for n in sizes:
         row = measure(n, bandwidth_GBps=bw["best_GBps"], variant=variant,
                       min_seconds=0.3 if quick else 2.0, numpy_iters=1 if quick else 3,
-                      probe=probe)
+                      probe=probe, compute=compute)
         rows.append(row)
     print()
     print("inner PCG iteration (tangent_apply + cg_step + cg_direction), f64, "
@@ -594,14 +664,19 @@ def run(*, sizes=(16, 32, 64), out: Path | None = None, quick: bool = False,
     print("the same PCG, each of its 3 timings paired with the bandwidth measured just before and "
           "just after it (the higher of the two), medians over the 3 rounds")
     print("(of floor = (bytes / B beside it) / its time: both in one machine state)")
-    print(f"{'n':>4} {'setting':>10} {'M/s':>8} {'B GB/s':>7} {'of floor':>8} {'best':>6}")
+    print("(cores G/s: ComputeProbe just before and after, the higher, median; steal: the largest "
+          "share of the machine's CPU time a hypervisor gave others during a timing)")
+    print(f"{'n':>4} {'setting':>10} {'M/s':>8} {'B GB/s':>7} {'of floor':>8} {'best':>6} "
+          f"{'cores G/s':>9} {'steal':>6}")
     for r in rows:
         for name, tag in (("f64 spring", "device"), ("f32 spring", "device32"),
                           ("f64 entry", "entry"), ("f32 entry", "entry32")):
             if f"{tag}_paired_fraction" in r:
                 print(f"{r['n']:>4} {name:>10} {r[tag + '_paired_Msprings_per_s']:>8.1f} "
                       f"{r[tag + '_paired_GBps']:>7.1f} {r[tag + '_paired_fraction']:>8.2f} "
-                      f"{r[tag + '_paired_fraction_best']:>6.2f}")
+                      f"{r[tag + '_paired_fraction_best']:>6.2f} "
+                      f"{r.get(tag + '_paired_Gsteps', math.nan):>9.2f} "
+                      f"{100 * r.get(tag + '_paired_steal', math.nan):>5.1f}%")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         name = "spring_quick.csv" if quick else "spring.csv"
