@@ -44,6 +44,8 @@ def main(argv=None) -> int:
         ap.error("changes are KEY=VALUE, e.g. drying.model=diffusion")
     if args.hours is not None and args.hours <= 0:
         ap.error("--hours must be positive")
+    if args.section is not None and args.scene != "plate":
+        ap.error("--section is for the plate")
     extra = {k: _value(v) for k, v in (c.split("=", 1) for c in args.changes)}
 
     import taichi as ti
@@ -51,8 +53,8 @@ def main(argv=None) -> int:
     import numpy as np
     from tacrack.analysis import cube_cracks, ligament, plate_cracks
     from tacrack.config import ConfigError
-    from tacrack.scenes import get_scene, with_changes
     from tacrack.physics.topology import fragments
+    from tacrack.scenes import get_scene, with_changes
     from tacrack.simulation import Simulation
     try:
         base = get_scene(args.scene, args.preset)
@@ -108,7 +110,7 @@ def main(argv=None) -> int:
 def _print_section(sim, at: float):
     """The intact springs crossing the plane x = ``at`` (rest coordinates) at the run's end:
     natural stretch l / (L0 A) (the paper's criterion), loading stretch 1 + (l - L) / (L0 A)
-    (its tension over k L0 A), both over the threshold, and the tension k (l - L)."""
+    (its tension over k L0 A), the threshold they are compared with, and the tension k (l - L)."""
     import numpy as np
     st, lat, x0 = sim.state, sim.lattice, sim.model.x_rest
     sn, L0 = lat.spring_nodes, lat.spring_rest_length
