@@ -14,6 +14,8 @@ outer layer dried to 15 h, so ha != 0 and k varies), beside:
   read once, every array it writes written once) over B is the floor;
 - the same floor again with B measured just before and just after each timing of the
   solver's PCG (``BandwidthProbe``), so time and bandwidth come from one machine state;
+- beside the same timings, the cores' speed (``ComputeProbe``: register-only multiply-add
+  chains) and the share of the machine's CPU ticks a hypervisor stole (``steal_ticks``);
 - the PCG the solver runs (``kernels.cg_iterations_dev``) in f64 and f32 storage, each with
   the tangent read per spring and per adjacency entry (``solver.tangent_layout``);
 - a variant tangent kernel (``--variant``): per-CSR-entry coefficients in f32
