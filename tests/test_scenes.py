@@ -11,6 +11,13 @@ from tacrack.simulation import Simulation
 
 
 
+def _demo_scene(name, **changes):
+    """A scene file of demos/, with ``changes``."""
+    from pathlib import Path
+    from tacrack import api
+    return api.change(api.load_scene(Path(__file__).parent.parent / "demos" / name), **changes)
+
+
 def _run_keeping_alive(cfg):
     sim = Simulation(cfg)
     broken = {}
@@ -75,10 +82,7 @@ def test_diffusion_cube_with_the_papers_curve_meets_the_cube_criteria():
     # breaks by 60 h). Not its breaks in the top face's middle: these face cracks start at
     # the edges and have not crossed the face by 25 h (2 breaks there, against the surface
     # cube's 89)
-    from pathlib import Path
-    from tacrack import api
-    cfg = api.change(api.load_scene(Path(__file__).parent.parent / "demos" / "cube_diffusion.json"),
-                     hours=25.0)
+    cfg = _demo_scene("cube_diffusion.json", hours=25.0)
     assert cfg.drying.model == "diffusion" and cfg.moisture.shrinkage_curve == "paper"
     _assert_the_papers_cube_counts(*_cube_at_25h(cfg)[:2])
 
@@ -96,10 +100,7 @@ def test_diffusion_plate_breaks_in_two_at_the_table_edge():
     # geometric criterion alone the same plate hangs on by 13 % of its section from 20 h on,
     # its bottom springs stiffened while compressed by the sag (docs/fracture.md, "A spring
     # that stiffened while compressed")
-    from pathlib import Path
-    from tacrack import api
-    cfg = api.change(api.load_scene(Path(__file__).parent.parent / "demos" / "plate_diffusion.json"),
-                     hours=25.0)
+    cfg = _demo_scene("plate_diffusion.json", hours=25.0)
     assert cfg.drying.model == "diffusion" and cfg.drying.break_stretch == "either"
     _assert_the_papers_plate(cfg)
 

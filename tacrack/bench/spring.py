@@ -63,6 +63,11 @@ def _threaded_add(a, b, c, threads: int) -> float:
     return time.perf_counter() - t0
 
 
+def _threads() -> int:
+    """The threads Taichi's CPU loops run on."""
+    return max(1, int(getattr(ti.cfg, "cpu_max_num_threads", 1) or 1))
+
+
 class BandwidthProbe:
     """The machine's bandwidth, measured at the start and again beside each timing: best of
     ``repeats`` of numpy's add split over Taichi's threads (``_threaded_add``, STREAM's 24
@@ -73,7 +78,7 @@ class BandwidthProbe:
         self.b = np.random.default_rng(0).random(n_elems)
         self.c = np.random.default_rng(1).random(n_elems)
         self.a = np.empty_like(self.b)
-        self.threads = max(1, int(getattr(ti.cfg, "cpu_max_num_threads", 1) or 1))
+        self.threads = _threads()
 
     def GBps(self, repeats: int = 3) -> float:
         t = min(_threaded_add(self.a, self.b, self.c, self.threads) for _ in range(repeats))
@@ -98,7 +103,7 @@ class ComputeProbe:
     other tenants of the machine: ``steal_ticks``)."""
 
     def __init__(self, iters: int = 1 << 17):
-        self.threads = max(1, int(getattr(ti.cfg, "cpu_max_num_threads", 1) or 1))
+        self.threads = _threads()
         self.out = ti.ndarray(ti.f64, shape=64 * self.threads)
         self.iters = iters
         _spin(self.out, 8)  # compiled outside the timings
