@@ -447,6 +447,8 @@ FIELD_RULES: dict[str, dict[str, str]] = {
         "elongation_scale": "float [0, inf)",
         "elongation_width": "float (0, inf)",
         "elongation_offset": "float (-inf, inf)",
+        "volume_stiffness": "float [0, 1e6]",
+        "volume_onset": "float (0, 1]",
     },
 }
 
@@ -784,6 +786,14 @@ CROSS_RULES = (
     (lambda c: c.drying.gauge_band == 0 or c.drying.threshold_scaling == "gauge",
      lambda c: f"drying.gauge_band ({c.drying.gauge_band:g}) belongs to drying.threshold_scaling = "
                f"'gauge' (it is {c.drying.threshold_scaling!r})"),
+    (lambda c: c.clay.volume_stiffness == 0 or c.solver.method != "dynamic",
+     lambda c: f"clay.volume_stiffness ({c.clay.volume_stiffness:g}) needs solver.method "
+               "'static' or 'implicit' (the explicit step's stable time step does not count "
+               "the volume term)"),
+    (lambda c: c.clay.volume_stiffness == 0 or c.solver.preconditioner == "jacobi",
+     lambda c: f"clay.volume_stiffness ({c.clay.volume_stiffness:g}) needs "
+               "solver.preconditioner=jacobi (the multigrid's levels and its fused tangent know "
+               "only springs)"),
     (lambda c: not (c.solver.local_relax and c.solver.break_reduction is not None),
      lambda c: "solver.break_reduction and solver.local_relax are two ways of relaxing break "
                "rounds; set one of them"),

@@ -327,7 +327,8 @@ def two_launch_iteration(m, rz):
 def taichi_start(model, r0):
     m = model
     K.block_jacobi(m.x, m.node_mass, m.node_fixed, m.node_anchor_k, m.csr_offset, m.csr_spring,
-                   m.spring_dir, m.spring_ha, m.spring_hb, m.precond, *m.table_args(), 0.0)
+                   m.spring_dir, m.spring_ha, m.spring_hb, m.precond, *m.table_args(), 0.0,
+                   ti.Matrix.ndarray(3, 3, ti.f64, shape=1), 0)  # no volume term: a stand-in
     m.cg_r.from_numpy(r0)
     return K.cg_start(m.cg_r, m.precond, m.cg_z, m.cg_p, m.cg_u, m.partial)
 

@@ -37,6 +37,14 @@ class Clay:
     """C(A) = scale * exp((A - limit) / width) + offset (paper; exponent read as (A - 0.89)/0.01476, MODEL.md section 3)"""
     elongation_width: float = 0.01476
     elongation_offset: float = 1.05
+    volume_stiffness: float = 0.0
+    """beta: each intact tet also resists being compressed below ``volume_onset`` of its
+    natural volume, with an energy 1/2 kappa V_n (J0 - V / V_n)^2, kappa = beta E, E = 1.8 k / h
+    the lattice's Young's modulus from the tet's springs (ours, not the paper's: 0, springs
+    alone, is the paper's lattice; springs alone have no volume term, so a crushed tet costs
+    little and turns inside out: docs/fracture.md, "A volume term")"""
+    volume_onset: float = 1.0
+    """J0: the volume ratio V / V_n below which the volume term acts (1: any compression)"""
 
     # --- A(t) -----------------------------------------------------------------
     def limit_time(self) -> float:

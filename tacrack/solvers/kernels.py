@@ -343,9 +343,11 @@ def _contact(z, xx, table_z, table_x_max):
 def node_force(x: nd, x_anchor: nd, anchor_cap: nd, anchor_k_eff: nd, node_mass: nd,
                node_fixed: nd, node_anchor_k: nd, csr_offset: nd, csr_spring: nd,
                spring_nodes: nd, spring_dir: nd, spring_tension: nd, force: nd, partial: nd,
-               gravity: ti.f64, table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64) -> vec2:
+               gravity: ti.f64, table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64,
+               extra: nd, use_extra: ti.i32) -> vec2:
     """Net force on every node (springs, gravity, table contact, friction anchors, each
-    anchor's pull capped at ``anchor_cap``: ``_anchor_pull``); returns (sum |f|^2,
+    anchor's pull capped at ``anchor_cap``: ``_anchor_pull``; ``use_extra``: plus extra[i],
+    the volume term's, ``volume.tet_force``); returns (sum |f|^2,
     sum fscale^2) over free nodes, where a node's force scale is the sum of the
     magnitudes of the forces acting on it. ``anchor_k_eff`` gets each anchor's
     stiffness for the tangent: ka, or the secant cap / |d| of a slipping one."""
@@ -366,6 +368,9 @@ def node_force(x: nd, x_anchor: nd, anchor_cap: nd, anchor_k_eff: nd, node_mass:
                         sign = -1.0
                     f += (sign * t) * ti.cast(spring_dir[s], ti.f64)
                     scale += ti.abs(t)
+                if use_extra != 0:
+                    f += extra[i]
+                    scale += extra[i].norm()
                 f[2] -= node_mass[i] * gravity
                 pen = _contact(x[i][2], x[i][0], table_z, table_x_max)
                 f[2] += contact_k * pen
@@ -452,8 +457,10 @@ def _node_diag(z, xx, table_z, table_x_max, contact_k, ka):
 @ti.kernel
 def block_jacobi(x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd, csr_offset: nd,
                  csr_spring: nd, spring_dir: nd, spring_ha: nd, spring_hb: nd, precond: nd,
-                 table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64):
-    """Inverse of each node's 3x3 diagonal tangent block (block-Jacobi preconditioner)."""
+                 table_z: ti.f64, table_x_max: ti.f64, contact_k: ti.f64, damp: ti.f64,
+                 extra: nd, use_extra: ti.i32):
+    """Inverse of each node's 3x3 diagonal tangent block (block-Jacobi preconditioner);
+    ``use_extra``: plus extra[i] (the volume term's, ``volume.tet_blocks``)."""
     for i in x:
         m = ti.Matrix.zero(ti.f64, 3, 3)
         fx = node_fixed[i]
@@ -467,6 +474,8 @@ def block_jacobi(x: nd, node_mass: nd, node_fixed: nd, node_anchor_k: nd, csr_of
                 ha = ti.max(ha0, 0.0)
                 hb = ha0 + hb0 - ha
                 m += ha * ti.Matrix.identity(ti.f64, 3) + hb * d.outer_product(d)
+            if use_extra != 0:
+                m += extra[i]
             dg = _node_diag(x[i][2], x[i][0], table_z, table_x_max, contact_k, node_anchor_k[i])
             for c in ti.static(range(3)):
                 m[c, c] += dg[c] + damp * node_mass[i]

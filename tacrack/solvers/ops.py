@@ -88,6 +88,14 @@ class Mechanics:
         self._hold = None
         """(device mask, free count) of a solve with more nodes held (``holding``), or None"""
         self._hold_dev = None
+        self.volume = None
+        """``clay.volume_stiffness`` > 0: the tets' volume term (``volume.VolumeTerm``), added
+        to the forces, the energy, the preconditioner's blocks and the tangent; None: springs
+        alone (the default path, which never launches its kernels)"""
+        self._no_extra = None
+        if model.config.clay.volume_stiffness > 0:
+            from tacrack.solvers.volume import VolumeTerm
+            self.volume = VolumeTerm(model, state)
 
     # --- short names for the arrays the kernels take ------------------------------------
     @property
@@ -182,6 +190,9 @@ class Mechanics:
             off, mem, raw = self._band
             graphs.launch(K.band_raw, self.spring_ratio, d["spring_threshold"], raw)
             graphs.launch(K.band_average, raw, d["spring_threshold"], off, mem, self.spring_ratio)
+        if self.volume is not None:
+            self.volume.geometry(self.x if x is None else x)
+            self.volume.exact = 0 if clamp else 1
 
     def clear_springs(self, springs: np.ndarray):
         """Set the geometry of dead springs as ``geometry`` would (zeros), at those alone."""
@@ -197,6 +208,8 @@ class Mechanics:
             off, mem, raw = self._band
             K.band_drop(idx, raw)
             K.band_average(raw, self.state.dev["spring_threshold"], off, mem, self.spring_ratio)
+        if self.volume is not None:  # the tets of the dead springs lose their volume term
+            self.volume.geometry(self.x)
 
     def clamp_tangent(self):
         """The PSD tangent (``geometry(clamp=True)``) from the exact one the last ``geometry``
@@ -207,6 +220,8 @@ class Mechanics:
         self._entries_stale = True
         graphs.launch(K.clamp_tangent, d["spring_alive"], d["spring_k"], self.spring_ha,
                       self.spring_hb, tooth, tooth_stiffness, use)
+        if self.volume is not None:
+            self.volume.exact = 0
 
     def _gauge_args(self):
         """(gauge_a, gauge_b, gauge_rest, use them: 0 / 1 / 2 with part springs at the ends,
@@ -251,16 +266,33 @@ class Mechanics:
         """Net node forces into ``self.force`` (after ``geometry``); returns
         (RMS force, RMS force scale) over free nodes."""
         m = self.model.dev
-        res = K.node_force(self.x if x is None else x, self.state.dev["node_anchor"],
+        x = self.x if x is None else x
+        res = K.node_force(x, self.state.dev["node_anchor"],
                            m.node_anchor_cap, self.anchor_k_eff, m.node_mass, self.node_fixed,
                            m.node_anchor_k, m.csr_offset, m.csr_spring, m.spring_nodes,
                            self.spring_dir, self.spring_tension, self.force, self.partial,
-                           self.model.gravity, *self.table_args())
+                           self.model.gravity, *self.table_args(),
+                           *self._extra(lambda v: v.forces(x)))
         nf = max(1, self.free_count)
         return math.sqrt(res[0] / nf), math.sqrt(res[1] / nf)
 
+    def _extra(self, make, kind: str = "vector"):
+        """(the volume term's array ``make(volume)`` makes, 1), or an unread one-element
+        stand-in of the same ``kind`` ('vector' or 'matrix') and 0 without the term: the last
+        two arguments of ``kernels.node_force`` and ``kernels.block_jacobi``."""
+        if self.volume is not None:
+            return make(self.volume), 1
+        if self._no_extra is None:
+            self._no_extra = {"vector": _vec(1), "matrix": ti.Matrix.ndarray(3, 3, ti.f64, shape=1)}
+        return self._no_extra[kind], 0
+
     def energy(self, x=None) -> float:
         """Total potential energy [erg] at x (after ``geometry(x)``)."""
+        if self.volume is not None:
+            return self._energy(x) + self.volume.energy_sum()
+        return self._energy(x)
+
+    def _energy(self, x=None) -> float:
         m = self.model.dev
         return K.total_energy(self.x if x is None else x, self.state.dev["node_anchor"],
                               m.node_anchor_cap, m.x_rest, m.node_mass,
@@ -268,7 +300,11 @@ class Mechanics:
                               self.model.gravity, *self.table_args())
 
     def elastic_energy(self) -> float:
-        return K.spring_energy_sum(self.spring_energy, self.partial)
+        """The springs' elastic energy plus the volume term's, if any [erg]."""
+        e = K.spring_energy_sum(self.spring_energy, self.partial)
+        if self.volume is not None:
+            e += self.volume.energy_sum()
+        return e
 
     def max_ratio(self) -> float:
         return K.max_ratio(self.spring_ratio, self.partial)
@@ -294,11 +330,18 @@ class Mechanics:
         m = self.model.dev
         graphs.launch(K.block_jacobi, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
                       m.csr_offset, m.csr_spring, self.spring_dir, self.spring_ha,
-                      self.spring_hb, precond, *self.table_args(), damp)
+                      self.spring_hb, precond, *self.table_args(), damp,
+                      *self._extra(lambda v: v.diagonal_blocks(self.x), "matrix"))
 
     def tangent_apply(self, p, q, damp: float) -> float:
         """q = (K + damp M) p; returns p . q."""
         m = self.model.dev
+        if self.volume is not None:
+            from tacrack.solvers import volume as V
+            return V.tangent_apply(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
+                                   m.csr_offset, m.csr_neighbour, m.csr_spring,
+                                   *self.tangent_coefs(), self.partial, *self.volume.args(),
+                                   *self.table_args(), damp)
         return K.tangent_apply(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
                                m.csr_offset, m.csr_neighbour, m.csr_spring,
                                *self.tangent_coefs(), self.partial, *self.table_args(), damp)
@@ -306,6 +349,13 @@ class Mechanics:
     def tangent_apply_dev(self, p, q, damp: float, scal):
         """``tangent_apply`` for the device-scalar PCG: p . q stays on the device (scal)."""
         m = self.model.dev
+        if self.volume is not None:
+            from tacrack.solvers import volume as V
+            V.tangent_apply_dev(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
+                                m.csr_offset, m.csr_neighbour, m.csr_spring,
+                                *self.tangent_coefs(), self.partial, scal, *self.volume.args(),
+                                *self.table_args(), damp)
+            return
         K.tangent_apply_dev(p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff,
                             m.csr_offset, m.csr_neighbour, m.csr_spring, *self.tangent_coefs(),
                             self.partial, scal, *self.table_args(), damp)
@@ -317,6 +367,14 @@ class Mechanics:
         (``kernels._make_cg_iterations``), through compute graphs (``graphs.Repeat``): the same
         launches, one Python call per power of two."""
         m = self.model.dev
+        if self.volume is not None:
+            from tacrack.solvers import volume as V
+            kern = V.cg_iterations_dev if unrolled else V.cg_iteration_dev
+            args = (p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
+                    m.csr_neighbour, m.csr_spring, *self.tangent_coefs(), u, r, precond, z,
+                    self.partial, scal, *self.volume.args(), *self.table_args(), damp)
+            graphs.repeat(kern)(count, *args)
+            return
         kern = K.cg_iterations_dev if unrolled else K.cg_iteration_dev
         args = (p, q, self.x, m.node_mass, self.node_fixed, self.anchor_k_eff, m.csr_offset,
                 m.csr_neighbour, m.csr_spring, *self.tangent_coefs(), u, r, precond, z,
