@@ -1,11 +1,13 @@
 """The wet plate settled under gravity at 0 h, against the cell size: its tip sag, how many tets
 turn inside out and the smallest tet volume over its rest volume (docs/fracture.md, "A spring
 that stiffened while compressed": the plate's wet bending does not converge, since springs
-alone have no volume term, MODEL.md section 9).
+alone have no volume term, MODEL.md section 9; with ``clay.volume_stiffness=1`` it does: "A
+volume term").
 
     python demos/plate_settle.py H [H ...] [KEY=VALUE ...]
 
-e.g. ``python demos/plate_settle.py 0.25 0.125 0.0833333333333333 0.0625``; changes as in
+e.g. ``python demos/plate_settle.py 0.25 0.125 0.0833333333333333 0.0625
+[clay.volume_stiffness=1]``; changes as in
 ``crack_study`` (e.g. ``size=[4.5,2,1]``). The settle may take up to 400 Newton iterations.
 """
 from __future__ import annotations

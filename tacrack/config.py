@@ -790,10 +790,6 @@ CROSS_RULES = (
      lambda c: f"clay.volume_stiffness ({c.clay.volume_stiffness:g}) needs solver.method "
                "'static' or 'implicit' (the explicit step's stable time step does not count "
                "the volume term)"),
-    (lambda c: c.clay.volume_stiffness == 0 or c.solver.preconditioner == "jacobi",
-     lambda c: f"clay.volume_stiffness ({c.clay.volume_stiffness:g}) needs "
-               "solver.preconditioner=jacobi (the multigrid's levels and its fused tangent know "
-               "only springs)"),
     (lambda c: not (c.solver.local_relax and c.solver.break_reduction is not None),
      lambda c: "solver.break_reduction and solver.local_relax are two ways of relaxing break "
                "rounds; set one of them"),

@@ -190,11 +190,28 @@ def test_settled_block_under_gravity_converges_with_the_term():
     assert 0.0 < sags[1] < sags[0]
 
 
+def test_multigrid_and_block_jacobi_reach_the_same_equilibrium():
+    """The preconditioner changes the path, not the equilibrium: a 6-cell cube settled under
+    gravity with the volume term (tolerance 1e-8) through block-Jacobi and through the
+    multigrid, whose cycle stays the springs' while the PCG's operator has the tets. The two
+    solutions agree to the tolerance: the residual 1e-8 of the force scale over the stiffness
+    moves a node by far less than 1e-6 of the sag."""
+    xs, iters = [], []
+    for pre in ("jacobi", "multigrid"):
+        sim = _sim(beta=1.0, n=6, gravity=True,
+                   **{"solver.preconditioner": pre, "solver.tolerance": 1e-8})
+        sim.run()
+        xs.append(sim.state.pull("x"))
+        iters.append(sim.result.frames[0].cg_iterations)
+    sag = float((sim.model.x_rest[:, 2] - xs[0][:, 2]).max())
+    assert sag > 0.0
+    assert np.abs(xs[0] - xs[1]).max() <= 1e-6 * sag
+    assert iters[1] > 0
+
+
 def test_beta_zero_builds_nothing_and_bad_combinations_say_so():
     assert _sim(beta=0.0).mech.volume is None
     with pytest.raises(ConfigError, match="volume_stiffness"):
         _sim(**{"solver.method": "dynamic"})
-    with pytest.raises(ConfigError, match="volume_stiffness"):
-        _sim(**{"solver.preconditioner": "multigrid"})
     with pytest.raises(ConfigError, match="volume_onset"):
         _sim(onset=1.5)

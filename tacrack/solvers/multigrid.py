@@ -199,7 +199,8 @@ _KERNELS = {}
 
 
 def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
-                 iterate: bool, post: bool = True, additive: int = 0):
+                 iterate: bool, post: bool = True, additive: int = 0,
+                 external_tangent: bool = False):
     """The V-cycle (``iterate`` False: z = B r) or one whole PCG iteration with it (True: the
     tangent product q = A p, u += alpha p, r -= alpha q, z = B r, r.z, the stopping test and
     p = z + beta p) in ONE kernel, for a hierarchy of ``levels`` coarse levels (the last one
@@ -213,12 +214,15 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
     control only). ``additive`` 1: the finest level additive (the module docstring; no fine
     residual, pre- or post-smoothing passes); 2: every level additive (each level's x = c D^-1 b
     plus the prolongated correction from below, no block-CSR pass; the benchmark's variant
-    only, docs/benchmarks.md section 7)."""
+    only, docs/benchmarks.md section 7). ``external_tangent`` (with ``iterate``): the tangent
+    product q = A p and its curvature test are left to a launch just before (the volume
+    term's, ``volume.tangent_apply_dev``); the rest of the iteration is the same."""
     coarse_add = int(additive) >= 2 and levels > 0
     additive = int(additive) >= 1 and levels > 0
     if coarse_add:
         degree = 1
-    key = (levels, degree_fine, degree, float(ratio), iterate, post, additive, coarse_add)
+    key = (levels, degree_fine, degree, float(ratio), iterate, post, additive, coarse_add,
+           bool(external_tangent))
     if key in _KERNELS:
         return _KERNELS[key]
     c0f, stf = chebyshev(degree_fine, ratio)
@@ -238,7 +242,7 @@ def cycle_kernel(levels: int, degree_fine: int, degree: int, ratio: float, *,
                  contact_k: ti.f64, damp: ti.f64):
         n = x.shape[0]
         nb = (n + BLOCK - 1) // BLOCK
-        if ti.static(iterate):  # q = A p (the exact tangent), p.q, the curvature test
+        if ti.static(iterate and not external_tangent):  # q = A p, p.q, the curvature test
             K._tangent_pass_dev(p, q, x, node_mass, node_fixed, anchor_k, csr_offset,
                                 csr_neighbour, csr_spring, spring_dir, spring_ha, spring_hb,
                                 partial, scal, table_z, table_x_max, contact_k, damp)
@@ -895,10 +899,12 @@ class Multigrid:
             self.last_stale = True
 
     # --- the cycle ---------------------------------------------------------------------------
-    def _kernel_args(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True):
+    def _kernel_args(self, iterate, p, q, u, r, z, precond, partial, scal, damp, post=True,
+                     external_tangent=False):
         mech, md, dv = self.mech, self.mech.model.dev, self.dev
         kern = cycle_kernel(len(self.levels), self.degree_fine, self.degree, self.ratio,
-                            iterate=iterate, post=post, additive=self.additive)
+                            iterate=iterate, post=post, additive=self.additive,
+                            external_tangent=external_tangent)
         return kern, (p, q, u, r, z, precond, partial, scal, mech.x, md.node_mass,
                       mech.node_fixed, mech.anchor_k_eff, md.csr_offset, md.csr_neighbour,
                       md.csr_spring, *mech.tangent_coefs(), self.fw,
@@ -923,6 +929,18 @@ class Multigrid:
         """``count`` whole device-scalar PCG iterations with z = B r, one launch each
         (``cycle_kernel``), through compute graphs (``graphs.Repeat``): the same launches in
         the same order, one Python call per power of two."""
+        if self.mech.volume is not None:
+            # the volume term (clay.volume_stiffness): its tangent product (springs and tets)
+            # in a launch of its own, then the rest of the iteration; the cycle itself, a
+            # preconditioner, stays the springs' (their levels and smoother), which keeps it
+            # symmetric positive definite, and the PCG's operator is the whole tangent
+            kern, args = self._kernel_args(True, p, q, u, r, z, precond, self.mech.partial,
+                                           scal, damp, external_tangent=True)
+            for _ in range(count):
+                self.mech.tangent_apply_dev(p, q, damp, scal)
+                graphs.launch(kern, *args)
+            self.launches += 2 * count
+            return
         kern, args = self._kernel_args(True, p, q, u, r, z, precond, self.mech.partial, scal,
                                        damp)
         graphs.repeat(kern)(count, *args)
