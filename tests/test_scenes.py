@@ -105,6 +105,17 @@ def test_diffusion_plate_breaks_in_two_at_the_table_edge():
     _assert_the_papers_plate(cfg)
 
 
+@pytest.mark.slow
+def test_diffusion_plate_with_a_volume_term_breaks_in_two_at_the_table_edge():
+    # demos/plate_volume.json: the same moisture law at h = 0.125 with the paper's geometric
+    # criterion and the volume term (clay.volume_stiffness = 1), which keeps the crushed
+    # bottom at the table edge from folding: the wet sag converges under refinement there
+    # (docs/fracture.md, "A volume term")
+    cfg = _demo_scene("plate_volume.json", hours=25.0)
+    assert cfg.drying.break_stretch == "natural" and cfg.clay.volume_stiffness == 1.0
+    _assert_the_papers_plate(cfg)
+
+
 def _assert_the_papers_plate(cfg):
     sim = Simulation(cfg)
     broken = {}
