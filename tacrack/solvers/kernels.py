@@ -646,6 +646,13 @@ def _tangent_pass_dev(p: ti.template(), q: ti.template(), x: ti.template(),
                                              node_anchor_k, csr_offset, csr_neighbour,
                                              csr_spring, spring_dir, spring_ha, spring_hb,
                                              table_z, table_x_max, contact_k, damp)
+    _close_tangent_pass(partial, nb, scal)
+
+
+@ti.func
+def _close_tangent_pass(partial: ti.template(), nb, scal: ti.template()):
+    """p . q from the blocks' partial sums into scal[CG_PQ], and the curvature test, while the
+    solve runs (a top-level serial step of the kernel that calls it)."""
     if scal[CG_STATE] == 0.0:
         scal[CG_PQ] = _block_sum(partial, nb, 0)
         if scal[CG_PQ] <= 0.0:  # zero stiffness (a loose node) or negative curvature

@@ -45,23 +45,38 @@ def _edge(v: ti.template(), tet_nodes: ti.template(), t, j):
 
 
 @ti.func
+def _edges(v: ti.template(), tet_nodes: ti.template(), t):
+    """The rows e_j = v_j - v_0, j = 1, 2, 3, of tet t (its edges, or differences of p)."""
+    return ti.Matrix.rows([_edge(v, tet_nodes, t, 1), _edge(v, tet_nodes, t, 2),
+                           _edge(v, tet_nodes, t, 3)])
+
+
+@ti.func
+def _row(m, j: ti.template()):
+    return ti.Vector([m[j, 0], m[j, 1], m[j, 2]])
+
+
+@ti.func
+def _grads(e):
+    """Rows dV/dx_j, j = 1, 2, 3, from the edge rows e: for V = e1 . (e2 x e3) / 6,
+    dV/dx_1 = e2 x e3 / 6, dV/dx_2 = e3 x e1 / 6, dV/dx_3 = e1 x e2 / 6 (dV/dx_0 is minus
+    their sum)."""
+    e1, e2, e3 = _row(e, 0), _row(e, 1), _row(e, 2)
+    return ti.Matrix.rows([e2.cross(e3) / 6.0, e3.cross(e1) / 6.0, e1.cross(e2) / 6.0])
+
+
+@ti.func
 def _grad(x: ti.template(), tet_nodes: ti.template(), t, a):
-    """dV/dx_a of tet t: for V = e1 . (e2 x e3) / 6 (e_j = x_j - x_0), dV/dx_1 = e2 x e3 / 6,
-    dV/dx_2 = e3 x e1 / 6, dV/dx_3 = e1 x e2 / 6 and dV/dx_0 minus their sum."""
-    e1 = _edge(x, tet_nodes, t, 1)
-    e2 = _edge(x, tet_nodes, t, 2)
-    e3 = _edge(x, tet_nodes, t, 3)
-    g1 = e2.cross(e3) / 6.0
-    g2 = e3.cross(e1) / 6.0
-    g3 = e1.cross(e2) / 6.0
-    g = -(g1 + g2 + g3)
+    """dV/dx_a of tet t."""
+    g = _grads(_edges(x, tet_nodes, t))
+    out = -(_row(g, 0) + _row(g, 1) + _row(g, 2))
     if a == 1:
-        g = g1
+        out = _row(g, 0)
     elif a == 2:
-        g = g2
+        out = _row(g, 1)
     elif a == 3:
-        g = g3
-    return g
+        out = _row(g, 2)
+    return out
 
 
 @ti.kernel
@@ -84,8 +99,8 @@ def tet_geometry(x: nd, tet_nodes: nd, tet_springs: nd, tet_volume0: nd, spring_
             a = a_sum / 6.0
             vn = tet_volume0[t] * a * a * a
             kappa = beta * LATTICE_MODULUS * (k_sum / 6.0) / (cell * a)
-            e1 = _edge(x, tet_nodes, t, 1)
-            jv = e1.dot(_edge(x, tet_nodes, t, 2).cross(_edge(x, tet_nodes, t, 3))) / 6.0 / vn
+            ed = _edges(x, tet_nodes, t)
+            jv = _row(ed, 0).dot(_row(ed, 1).cross(_row(ed, 2))) / 6.0 / vn
             if jv < j0:
                 e = 0.5 * kappa * vn * (j0 - jv) * (j0 - jv)
                 c1 = -kappa * (j0 - jv)
@@ -140,15 +155,12 @@ def _tet_pass(p: ti.template(), x: ti.template(), tet_nodes: ti.template(),
             y2 = ti.Vector([0.0, 0.0, 0.0])
             y3 = ti.Vector([0.0, 0.0, 0.0])
             if c2 != 0.0:
-                e1 = _edge(x, tet_nodes, t, 1)
-                e2 = _edge(x, tet_nodes, t, 2)
-                e3 = _edge(x, tet_nodes, t, 3)
-                d1 = _edge(p, tet_nodes, t, 1)
-                d2 = _edge(p, tet_nodes, t, 2)
-                d3 = _edge(p, tet_nodes, t, 3)
-                g1 = e2.cross(e3) / 6.0
-                g2 = e3.cross(e1) / 6.0
-                g3 = e1.cross(e2) / 6.0
+                e = _edges(x, tet_nodes, t)
+                d = _edges(p, tet_nodes, t)
+                g = _grads(e)
+                e1, e2, e3 = _row(e, 0), _row(e, 1), _row(e, 2)
+                d1, d2, d3 = _row(d, 0), _row(d, 1), _row(d, 2)
+                g1, g2, g3 = _row(g, 0), _row(g, 1), _row(g, 2)
                 w = c2 * (g1.dot(d1) + g2.dot(d2) + g3.dot(d3))
                 y1 = w * g1
                 y2 = w * g2
@@ -233,10 +245,7 @@ def _tangent_pass_dev(p: ti.template(), q: ti.template(), x: ti.template(),
                                      csr_offset, csr_neighbour, csr_spring, spring_dir,
                                      spring_ha, spring_hb, tet_y, nt_offset, nt_entry, table_z,
                                      table_x_max, contact_k, damp)
-    if scal[K.CG_STATE] == 0.0:
-        scal[K.CG_PQ] = K._block_sum(partial, nb, 0)
-        if scal[K.CG_PQ] <= 0.0:
-            scal[K.CG_STATE] = 2.0 if scal[K.CG_PQ] == 0.0 else 3.0
+    K._close_tangent_pass(partial, nb, scal)
 
 
 @ti.kernel
