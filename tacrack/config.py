@@ -460,6 +460,12 @@ MAX_SPRINGS = 2_000_000
 """springs the command line builds without --allow-large (the fine cube, 64^3, has 1.61 M)"""
 BYTES_PER_SPRING = 800
 """measured peak memory of a run per spring (CPU, about 800 B; 24^3..32^3 cubes)"""
+VOLUME_BYTES_PER_TET = 4 * 4 + 6 * 4 + 8 + 16 + 8 + 4 * 24 + 4 * 4
+"""device bytes per tet of the volume term (clay.volume_stiffness > 0): nodes, springs, rest
+volume, coefficients, energy, the four rows of its tangent product and its four entries in the
+node-tet adjacency"""
+VOLUME_BYTES_PER_NODE = 24 + 72 + 4
+"""and per node: its force, its diagonal block and its adjacency offset"""
 BASE_BYTES = 200 * 2**20
 """memory of the interpreter, Taichi and the renderer before the lattice"""
 
@@ -821,8 +827,10 @@ def estimate_resources(config: SceneConfig) -> dict[str, float]:
     frames = math.floor(config.hours / config.frame_every_h + 1e-9) + 2
     per_frame = 24 * n["nodes"] + 10 * n["springs"] + 2048
     lattice = 24 * n["nodes"] + 8 * n["springs"] + 56 * n["tets"] + 40 * 2 * n["tets"]
-    return dict(n, memory=BASE_BYTES + BYTES_PER_SPRING * n["springs"], frames=frames,
-                disk=lattice + frames * per_frame)
+    memory = BASE_BYTES + BYTES_PER_SPRING * n["springs"]
+    if config.clay.volume_stiffness > 0:  # the volume term's device arrays (solvers.volume)
+        memory += VOLUME_BYTES_PER_TET * n["tets"] + VOLUME_BYTES_PER_NODE * n["nodes"]
+    return dict(n, memory=memory, frames=frames, disk=lattice + frames * per_frame)
 
 
 def _mb(b: float) -> str:

@@ -351,9 +351,3 @@ class VolumeTerm:
     def energy_sum(self) -> float:
         """The tets' energy [erg] at the last ``geometry``."""
         return K.spring_energy_sum(self.energy, self.partial)
-
-    def volume_ratio(self, x) -> np.ndarray:
-        """V / V_0 of every tet at x (a diagnostic: the natural volume is V_0 A^3)."""
-        from tacrack.physics.lattice import tet_signed_volume
-        lat = self.model.lattice
-        return tet_signed_volume(np.asarray(x), lat.tet_nodes) / lat.tet_volume
