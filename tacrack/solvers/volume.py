@@ -302,11 +302,10 @@ class VolumeTerm:
     def __init__(self, model, state):
         lat = model.lattice
         clay = model.config.clay
-        self.model, self.state = model, state
+        self.state = state
         self.beta, self.onset = float(clay.volume_stiffness), float(clay.volume_onset)
         self.cell = float(lat.cell_size)
         t, n = lat.tet_count, model.node_count
-        self.tet_count = t
         self.tet_nodes = ti.ndarray(ti.i32, shape=(t, 4))
         self.tet_nodes.from_numpy(np.ascontiguousarray(lat.tet_nodes, dtype=np.int32))
         self.tet_springs = ti.ndarray(ti.i32, shape=(t, 6))
