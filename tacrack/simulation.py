@@ -211,7 +211,9 @@ class Simulation:
         without support freeze."""
         st = self.state
         springs = np.asarray(springs, dtype=np.int64)
-        new_surface, released = break_springs(self.lattice, st, self.model.face_dries, springs)
+        fixed = (st.node_held == supports.HELD_ALL) | (self.model.node_anchor_k > 0) | st.node_frozen
+        new_surface, released = break_springs(self.lattice, st, self.model.face_dries, springs,
+                                              fixed=fixed)
         dead = np.concatenate([springs, released])
         clock = self.t if self.config.drying.crack_clock == "own" else 0.0
         if self._skin is None:
