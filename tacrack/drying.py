@@ -35,6 +35,9 @@ class MoistureDrying(MoistureField):
         self.boundary_layer = float(m.crack_boundary_layer)
         """moisture.crack_boundary_layer [cm]; > 0: crack walls evaporate by
         ``narrow_crack_factor`` (``update_masks`` before every moisture step)"""
+        self.masks_stale = False
+        """breaks since the masks were made: ``Simulation.step`` makes them again before the
+        next moisture step, their only reader (once per step, not once per break round)"""
         self.update_masks()
 
     def update_masks(self):
@@ -42,6 +45,7 @@ class MoistureDrying(MoistureField):
         with a boundary layer, each crack wall's share of the rate from its depth and the
         crack's current opening (``crack_wall_weights``)."""
         st = self.state
+        self.masks_stale = False
         self.set_conducting_tets(st.tet_intact)
         mask = (st.face_intact_tets == 1) & self.model.face_dries
         weight = self.crack_wall_weights(mask) if self.boundary_layer > 0 else None

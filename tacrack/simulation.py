@@ -226,8 +226,8 @@ class Simulation:
         st.changed("spring_surface", "spring_exposed_time", index=new_surface)
         self.result.breaks.append(BreakEvent(self.t, springs))
         self.released_count += len(released)
-        if self.moisture is not None:
-            self.moisture.update_masks()
+        if self.moisture is not None:  # read by the next moisture step only: made then
+            self.moisture.masks_stale = True
         if self._gauge is not None:
             self._gauge.cut(np.concatenate([springs, released]))
         # after the first check every unsupported piece is frozen at once; if these breaks
@@ -418,7 +418,8 @@ class Simulation:
         """Advance the drying clock to t_next; returns breaks in this step."""
         if self.moisture is not None:
             t0 = time.perf_counter()
-            if self.moisture.boundary_layer > 0:  # the cracks' openings moved since
+            # after breaks; with narrow cracks every step, as the cracks' openings move
+            if self.moisture.masks_stale or self.moisture.boundary_layer > 0:
                 self.moisture.update_masks()
             info = self.moisture.step((t_next - self.state.t) * 3600.0)
             self._moisture_wall += time.perf_counter() - t0
