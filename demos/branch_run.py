@@ -42,28 +42,19 @@ def main(argv=None) -> int:
         print(f"branch_run: {bad[0]!r} is not KEY=VALUE", file=sys.stderr)
         return 2
     changes = {k: _value(v) for k, v in (a.split("=", 1) for a in argv[3:])}
-    changes["hours"] = hours
     if dst.exists():
         print(f"branch_run: {dst} exists; give a new folder", file=sys.stderr)
         return 2
 
-    from tacrack.config import ConfigError, SceneConfig, apply_changes
-    from tacrack.demo import init_taichi
-    from tacrack.recorder import Recorder, ResumeError, find_checkpoint
+    from tacrack.config import ConfigError
+    from tacrack.recorder import ResumeError
     try:
-        cp = find_checkpoint(src)
-        cfg = apply_changes(SceneConfig.from_dict(json.loads(cp.scene)), changes)
-    except (ConfigError, ResumeError) as exc:
+        check(src, hours, changes)
+    except (ConfigError, ResumeError, ValueError) as exc:
         print(f"branch_run: {exc}", file=sys.stderr)
         return 2
-    if cp.time_h >= hours - 1e-9:
-        print(f"branch_run: {src} is at {cp.time_h:g} h already", file=sys.stderr)
-        return 2
-    shutil.copytree(src, dst)
+    from tacrack.demo import init_taichi
     init_taichi("cpu")
-    from tacrack.resume import restore
-    from tacrack.simulation import Simulation
-
     t0 = time.perf_counter()
     tot = {"rounds": 0, "breaks": 0, "released": 0, "relaxations": 0, "newton": 0, "cg": 0}
 
@@ -85,14 +76,39 @@ def main(argv=None) -> int:
             print(f"{now:9.1f} s  relax ({info.get('role')}): {res.newton_iterations} Newton, "
                   f"{res.cg_iterations} CG{region}", flush=True)
 
-    cp = find_checkpoint(dst)
-    sim = Simulation(cfg, log=lambda m: print(m, flush=True), observers=[observe])
-    restore(sim, cp)
-    sim.recorder = Recorder.continuing(dst, sim.model, cp)
-    print(f"{dst}: from {cp.time_h:g} h to {hours:g} h, changes {json.dumps(changes)}", flush=True)
-    sim.run()
+    print(f"{dst}: to {hours:g} h, changes {json.dumps(changes)}", flush=True)
+    branch(src, dst, hours, changes, log=lambda m: print(m, flush=True), observers=[observe])
     print(f"{time.perf_counter() - t0:.1f} s; totals {json.dumps(tot)}", flush=True)
     return 0
+
+
+def check(src, hours: float, changes: dict):
+    """The scene ``src``'s last snapshot would run with ``changes``; raises ConfigError or
+    ResumeError (one line) if it cannot, ValueError if it is at ``hours`` already."""
+    from tacrack.config import SceneConfig, apply_changes
+    from tacrack.recorder import find_checkpoint
+    cp = find_checkpoint(src)
+    cfg = apply_changes(SceneConfig.from_dict(json.loads(cp.scene)), dict(changes, hours=hours))
+    if cp.time_h >= hours - 1e-9:
+        raise ValueError(f"{src} is at {cp.time_h:g} h already")
+    return cfg
+
+
+def branch(src, dst, hours: float, changes: dict, *, log=None, observers=()):
+    """Copy the run folder ``src`` to ``dst`` (which must not exist) and continue its last
+    snapshot there to ``hours`` with ``changes`` to its scene (Taichi initialised by the
+    caller). Returns the continued Simulation."""
+    from tacrack.recorder import Recorder, find_checkpoint
+    from tacrack.resume import restore
+    from tacrack.simulation import Simulation
+    cfg = check(src, hours, changes)
+    shutil.copytree(src, dst)
+    cp = find_checkpoint(dst)
+    sim = Simulation(cfg, log=log, observers=observers)
+    restore(sim, cp)
+    sim.recorder = Recorder.continuing(dst, sim.model, cp)
+    sim.run()
+    return sim
 
 
 if __name__ == "__main__":
