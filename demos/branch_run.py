@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     from tacrack.config import ConfigError
     from tacrack.recorder import ResumeError
     try:
-        check(src, hours, changes)
+        cfg = check(src, hours, changes)
     except (ConfigError, ResumeError, ValueError) as exc:
         print(f"branch_run: {exc}", file=sys.stderr)
         return 2
@@ -77,14 +77,15 @@ def main(argv=None) -> int:
                   f"{res.cg_iterations} CG{region}", flush=True)
 
     print(f"{dst}: to {hours:g} h, changes {json.dumps(changes)}", flush=True)
-    branch(src, dst, hours, changes, log=lambda m: print(m, flush=True), observers=[observe])
+    branch(src, dst, cfg, log=lambda m: print(m, flush=True), observers=[observe])
     print(f"{time.perf_counter() - t0:.1f} s; totals {json.dumps(tot)}", flush=True)
     return 0
 
 
 def check(src, hours: float, changes: dict):
-    """The scene ``src``'s last snapshot would run with ``changes``; raises ConfigError or
-    ResumeError (one line) if it cannot, ValueError if it is at ``hours`` already."""
+    """The scene ``src``'s last snapshot would run to ``hours`` with ``changes``; raises
+    ConfigError or ResumeError (one line) if it cannot, ValueError if it is at ``hours``
+    already."""
     from tacrack.config import SceneConfig, apply_changes
     from tacrack.recorder import find_checkpoint
     cp = find_checkpoint(src)
@@ -94,14 +95,13 @@ def check(src, hours: float, changes: dict):
     return cfg
 
 
-def branch(src, dst, hours: float, changes: dict, *, log=None, observers=()):
+def branch(src, dst, cfg, *, log=None, observers=()):
     """Copy the run folder ``src`` to ``dst`` (which must not exist) and continue its last
-    snapshot there to ``hours`` with ``changes`` to its scene (Taichi initialised by the
-    caller). Returns the continued Simulation."""
+    snapshot there with the scene ``cfg`` (``check``'s; Taichi initialised by the caller).
+    Returns the continued Simulation."""
     from tacrack.recorder import Recorder, find_checkpoint
     from tacrack.resume import restore
     from tacrack.simulation import Simulation
-    cfg = check(src, hours, changes)
     shutil.copytree(src, dst)
     cp = find_checkpoint(dst)
     sim = Simulation(cfg, log=log, observers=observers)

@@ -211,7 +211,7 @@ class Simulation:
         without support freeze."""
         st = self.state
         springs = np.asarray(springs, dtype=np.int64)
-        fixed = (st.node_held == supports.HELD_ALL) | (self.model.node_anchor_k > 0) | st.node_frozen
+        fixed = supports.holding_nodes(st.node_held, self.model.node_anchor_k) | st.node_frozen
         new_surface, released = break_springs(self.lattice, st, self.model.face_dries, springs,
                                               fixed=fixed)
         dead = np.concatenate([springs, released])

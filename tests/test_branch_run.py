@@ -37,7 +37,7 @@ def test_a_branch_without_changes_is_the_run_itself(tmp_path):
     whole = Simulation(_cfg(16.0))
     whole.run()
     rows_before = (src / "metrics.csv").read_bytes()
-    sim = br.branch(src, tmp_path / "dst", 16.0, {})
+    sim = br.branch(src, tmp_path / "dst", br.check(src, 16.0, {}))
     assert sim.state.t == pytest.approx(16.0)
     # springs break between 12 and 16 h: the branch goes through break rounds
     assert whole.state.spring_broken.sum() > first.state.spring_broken.sum()
@@ -51,7 +51,7 @@ def test_a_branch_runs_the_changed_scene_and_refuses_bad_input(tmp_path, capsys)
     br = _branch_run()
     src = tmp_path / "src"
     Simulation(_cfg(12.0), out_dir=src).run()
-    sim = br.branch(src, tmp_path / "dst", 14.0, {"solver.fracture": "batch"})
+    sim = br.branch(src, tmp_path / "dst", br.check(src, 14.0, {"solver.fracture": "batch"}))
     assert sim.config.solver.fracture == "batch"
     assert '"fracture": "batch"' in find_checkpoint(tmp_path / "dst").scene
     assert '"fracture": "batch"' not in find_checkpoint(src).scene

@@ -69,6 +69,13 @@ def supporting_nodes(held: np.ndarray, anchor_k: np.ndarray) -> np.ndarray:
     return ((held & HELD_Z) != 0) | (anchor_k > 0)
 
 
+def holding_nodes(held: np.ndarray, anchor_k: np.ndarray) -> np.ndarray:
+    """Nodes that hold a piece still: fully held (glued) or anchored to the table. A piece
+    with none of them that meets the rest only at an edge or a vertex turns about it
+    (``hinged_nodes``; the crumbs of ``surface_state.hanging_crumbs``)."""
+    return (held == HELD_ALL) | (anchor_k > 0)
+
+
 def unsupported_nodes(lattice, spring_alive, held, anchor_k, frozen, *, labels=False):
     """Not-yet-frozen nodes of pieces (joined by alive springs) with no supporting node: a
     quasi-static solve of a free piece under gravity has no equilibrium. ``labels``: also
@@ -85,8 +92,7 @@ def hinged_nodes(lattice, tet_intact, held, anchor_k, frozen) -> np.ndarray:
     vertices. Springs have no bending stiffness, so such a piece is a mechanism."""
     lab = tet_pieces(lattice, tet_intact)
     intact = lab >= 0
-    fixed = (held == HELD_ALL) | (anchor_k > 0)
-    tet_held = fixed[lattice.tet_nodes].any(axis=1) & intact
+    tet_held = holding_nodes(held, anchor_k)[lattice.tet_nodes].any(axis=1) & intact
     loose = intact & ~np.isin(lab, np.unique(lab[tet_held]))
     out = np.zeros(lattice.node_count, dtype=bool)
     out[lattice.tet_nodes[loose].ravel()] = True

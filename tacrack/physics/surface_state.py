@@ -120,9 +120,9 @@ def hanging_crumbs(lattice, topo, tet_intact, start, fixed, max_tets: int = CRUM
     seen[start] = True
     frontier = start
     for _ in range(max_tets - 1):
-        nb = topo.face_tets[lattice.tet_faces[frontier].ravel()].ravel()
-        nb = nb[nb >= 0]
-        nb = np.unique(nb[tet_intact[nb] & ~seen[nb]])
+        nb = _face_neighbours(lattice, topo, tet_intact, frontier).ravel()
+        nb = np.unique(nb[nb >= 0])
+        nb = nb[~seen[nb]]
         if not len(nb):
             break
         seen[nb] = True
@@ -149,13 +149,14 @@ def hanging_crumbs(lattice, topo, tet_intact, start, fixed, max_tets: int = CRUM
         tets = region[lab == c]
         piece_of[tets] = len(pieces)
         pieces.append(tets)
-    nodes = []
+    nodes, arounds = [], []  # per small piece: its nodes, the intact tets at them
     k = 0
     while k < len(pieces):  # the small pieces that share nodes with these, in turn
         nd = np.unique(lattice.tet_nodes[pieces[k]].ravel())
-        nodes.append(nd)
         around = np.unique(topo.tets_of_nodes(nd))
         around = around[tet_intact[around]]
+        nodes.append(nd)
+        arounds.append(around)
         for t in around[piece_of[around] == -2]:
             if piece_of[t] != -2:
                 continue  # met by an earlier walk
@@ -172,11 +173,9 @@ def hanging_crumbs(lattice, topo, tet_intact, start, fixed, max_tets: int = CRUM
     while changed:
         changed = False
         for i in np.nonzero(~held)[0]:
-            around = topo.tets_of_nodes(nodes[i])
-            ok = tet_intact[around]
-            p = piece_of[around]
+            p = piece_of[arounds[i]]
             by = (p < 0) | ((p >= 0) & held[np.maximum(p, 0)])  # a large piece or a held one
-            t = around[ok & by & (p != i)]
+            t = arounds[i][by & (p != i)]
             pts = np.intersect1d(nodes[i], lattice.tet_nodes[t].ravel())
             if len(pts) > 2:
                 q = lattice.node_position[pts]
