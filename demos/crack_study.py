@@ -7,6 +7,7 @@ appends it to OUT/results.jsonl).
     python demos/crack_study.py stats FOLDER [FOLDER ...]        # face statistics of saved runs
     python demos/crack_study.py map OUT.png FOLDER [FOLDER ...]  # top-face crack traces, last frame
     python demos/crack_study.py net OUT.png HOURS FOLDER [FOLDER ...]  # a box's free faces unfolded
+    python demos/crack_study.py depth FOLDER [FOLDER ...]        # a layer's spacing at every depth
 
 MODEL: surface | diffusion; SCALING: fixed | energy | gauge | cohesive. Runs go to OUT = out/study
 (set TACRACK_STUDY_OUT to change it).
@@ -76,6 +77,43 @@ def stats(folder) -> dict:
                                                            pixel_cm=MERGE_CM),
                       deepest=deepest_crack(xr, sn, broken, faces))
     return out
+
+
+DEPTH_MERGES = (0.0, 0.125, 0.25, 0.375, 0.5)
+"""the merge widths [cm] at which ``depth`` reads the top face's spacing"""
+
+
+def depth_profile(folder) -> dict:
+    """A box body's cracks through its depth in the last frame: on every horizontal grid
+    plane from the top face down to the first above the floor, the spacing of the cuts on
+    its grid lines (merged at MERGE_CM, and every cut) and the cracked fraction of its
+    springs; and the top face's spacing at each merge width of DEPTH_MERGES, which says how
+    much the merged spacing owes to the merge (a face cut densely reads what the merge
+    width sets)."""
+    from tacrack.analysis import cracked_area_fraction, face_stats
+    from tacrack.recorder import read_frame
+    lat = np.load(Path(folder) / "lattice.npz")
+    xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
+    if not _is_box(xr, h):
+        raise SystemExit(f"crack_study: {folder} is not a box body: depth reads boxes only")
+    frames = sorted(glob.glob(str(Path(folder) / "snapshots" / "*.npz")))
+    if not frames:
+        raise SystemExit(f"crack_study: {folder} has no snapshots")
+    z = read_frame(frames[-1])
+    broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
+    lo, hi = float(xr[:, 2].min()), float(xr[:, 2].max())
+    planes = []
+    for k in range(int(round((hi - lo) / h)), 0, -1):
+        at = lo + k * h
+        merged = face_stats(xr, sn, broken, h, 2, at, merge_cm=MERGE_CM)
+        every = face_stats(xr, sn, broken, h, 2, at)
+        planes.append(dict(below_top=round(hi - at, 9), merged=merged.spacing_cm,
+                           grid=every.spacing_cm, cracked_fraction=merged.cracked_fraction))
+    by_merge = {f"{m:g}": face_stats(xr, sn, broken, h, 2, hi, merge_cm=m).spacing_cm
+                for m in DEPTH_MERGES}
+    return dict(time_h=float(z["time_h"]), h=h, planes=planes, top_by_merge=by_merge,
+                top_cracked_px=cracked_area_fraction(xr, sn, broken, h, 2, hi,
+                                                     pixel_cm=MERGE_CM))
 
 
 def crack_map(out_png, folders):
@@ -228,6 +266,13 @@ def main(argv=None) -> int:
     if cmd == "stats":
         for d in args:
             print(d, json.dumps(stats(d)))
+        return 0
+    if cmd == "depth":
+        if not args:
+            print("crack_study: depth needs FOLDER [FOLDER ...]", file=sys.stderr)
+            return 2
+        for d in args:
+            print(d, json.dumps(depth_profile(d)))
         return 0
     if cmd == "map":
         crack_map(args[0], args[1:])

@@ -1,0 +1,50 @@
+"""demos/crack_study.py depth: a layer's crack spacing on every horizontal plane.
+
+Reference: a planted crack. tests/fake_run.py cuts, in its last frame, every spring crossing
+the plane x = 0.5 + h / 2 within half the body's height of the top (n = 4: the planes 0, 1
+and 2 cells below the top). On a plane it reaches, each of the 5 grid lines along x is cut
+once and the 5 along y not at all, so the spacing (all lines' length over crossings) is
+twice the body's side exactly, at every merge width; on the plane below, nothing is cut. Both are exact counts, compared exactly."""
+import importlib
+import json
+import math
+import sys
+from pathlib import Path
+
+from fake_run import write_fake_run
+
+DEMOS = Path(__file__).parent.parent / "demos"
+
+
+def _crack_study():
+    if str(DEMOS) not in sys.path:
+        sys.path.insert(0, str(DEMOS))
+    return importlib.import_module("crack_study")
+
+
+def test_depth_reads_a_planted_crack_down_to_where_it_ends(tmp_path):
+    cs = _crack_study()
+    run = write_fake_run(tmp_path / "run", n=4, size=1.0)
+    p = cs.depth_profile(run)
+    assert p["time_h"] == 25.0 and p["h"] == 0.25
+    below = [row["below_top"] for row in p["planes"]]
+    assert below == [0.0, 0.25, 0.5, 0.75]  # the top face down to the plane above the floor
+    for row in p["planes"][:3]:
+        assert row["merged"] == 2.0 and row["grid"] == 2.0 and row["cracked_fraction"] > 0
+    deepest = p["planes"][3]
+    assert math.isinf(deepest["merged"]) and math.isinf(deepest["grid"])
+    assert deepest["cracked_fraction"] == 0.0
+    assert set(p["top_by_merge"]) == {"0", "0.125", "0.25", "0.375", "0.5"}
+    assert all(v == 2.0 for v in p["top_by_merge"].values())
+    assert 0.0 < p["top_cracked_px"] <= 1.0
+
+
+def test_depth_on_the_command_line_prints_one_line_per_folder_and_refuses_none(tmp_path, capsys):
+    cs = _crack_study()
+    run = write_fake_run(tmp_path / "run", n=4, size=1.0)
+    assert cs.main(["depth", str(run)]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and out[0].startswith(str(run))
+    assert json.loads(out[0].split(" ", 1)[1])["planes"][0]["merged"] == 2.0
+    assert cs.main(["depth"]) == 2
+    assert "depth needs FOLDER" in capsys.readouterr().err
