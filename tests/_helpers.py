@@ -1,4 +1,8 @@
 """Small builders shared by the physics tests."""
+import importlib
+import sys
+from pathlib import Path
+
 import numpy as np
 
 from tacrack.config import SceneConfig, SolverConfig, SupportConfig, DryingConfig
@@ -90,3 +94,13 @@ def own_stretch_criterion(snap):
                                   snap["spring_rest_length"], snap["spring_ratio_a"],
                                   snap["spring_threshold"], snap["spring_breakable"],
                                   snap["spring_alive"])
+
+
+DEMOS = Path(__file__).parent.parent / "demos"
+
+
+def demo_module(name: str):
+    """A script of demos/ imported as a module (demos/ is not a package)."""
+    if str(DEMOS) not in sys.path:
+        sys.path.insert(0, str(DEMOS))
+    return importlib.import_module(name)

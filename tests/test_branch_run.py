@@ -4,9 +4,6 @@ Reference: the resume contract (tacrack.resume): a run continued from a snapshot
 scene unchanged goes on as it would have had it never stopped, so a branch without changes
 ends in the state of the uninterrupted run, bit for bit. A branch with a change runs the
 changed scene and leaves its source folder as it was."""
-import importlib
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,13 +12,11 @@ from tacrack.recorder import find_checkpoint
 from tacrack.scenes import get_scene, with_changes
 from tacrack.simulation import Simulation
 
-DEMOS = Path(__file__).parent.parent / "demos"
+from _helpers import demo_module
 
 
 def _branch_run():
-    if str(DEMOS) not in sys.path:
-        sys.path.insert(0, str(DEMOS))
-    return importlib.import_module("branch_run")
+    return demo_module("branch_run")
 
 
 def _cfg(hours):

@@ -5,21 +5,15 @@ the plane x = 0.5 + h / 2 within half the body's height of the top (n = 4: the p
 and 2 cells below the top). On a plane it reaches, each of the 5 grid lines along x is cut
 once and the 5 along y not at all, so the spacing (all lines' length over crossings) is
 twice the body's side exactly, at every merge width; on the plane below, nothing is cut. Both are exact counts, compared exactly."""
-import importlib
 import json
 import math
-import sys
-from pathlib import Path
 
+from _helpers import demo_module
 from fake_run import write_fake_run
-
-DEMOS = Path(__file__).parent.parent / "demos"
 
 
 def _crack_study():
-    if str(DEMOS) not in sys.path:
-        sys.path.insert(0, str(DEMOS))
-    return importlib.import_module("crack_study")
+    return demo_module("crack_study")
 
 
 def test_depth_reads_a_planted_crack_down_to_where_it_ends(tmp_path):

@@ -7,22 +7,17 @@ and its criterion over the threshold the spring would have had is the real run's
 tolerance: the raised threshold is about 11, the real one about 1.05, so taking the raise off
 again cancels about one digit; 1e-12 relative is a thousand times the f64 rounding that
 leaves."""
-import importlib
-import sys
-from pathlib import Path
 
 import numpy as np
 
 from tacrack.scenes import get_scene, with_changes
 from tacrack.simulation import Simulation
 
-DEMOS = Path(__file__).parent.parent / "demos"
+from _helpers import demo_module
 
 
 def _face_load():
-    if str(DEMOS) not in sys.path:
-        sys.path.insert(0, str(DEMOS))
-    return importlib.import_module("face_load")
+    return demo_module("face_load")
 
 
 def test_the_raised_run_reads_the_real_runs_ratio_before_any_break():
