@@ -92,6 +92,8 @@ def depth_profile(folder) -> dict:
     width sets)."""
     from tacrack.analysis import cracked_area_fraction, face_stats
     from tacrack.recorder import read_frame
+    if not (Path(folder) / "lattice.npz").is_file():
+        raise SystemExit(f"crack_study: {folder} is not a run folder (no lattice.npz)")
     lat = np.load(Path(folder) / "lattice.npz")
     xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
     if not _is_box(xr, h):

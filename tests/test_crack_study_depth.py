@@ -4,9 +4,12 @@ Reference: a planted crack. tests/fake_run.py cuts, in its last frame, every spr
 the plane x = 0.5 + h / 2 within half the body's height of the top (n = 4: the planes 0, 1
 and 2 cells below the top). On a plane it reaches, each of the 5 grid lines along x is cut
 once and the 5 along y not at all, so the spacing (all lines' length over crossings) is
-twice the body's side exactly, at every merge width; on the plane below, nothing is cut. Both are exact counts, compared exactly."""
+twice the body's side exactly, at every merge width; on the plane below, nothing is cut.
+Both are exact counts, compared exactly."""
 import json
 import math
+
+import pytest
 
 from _helpers import demo_module
 from fake_run import write_fake_run
@@ -42,3 +45,10 @@ def test_depth_on_the_command_line_prints_one_line_per_folder_and_refuses_none(t
     assert json.loads(out[0].split(" ", 1)[1])["planes"][0]["merged"] == 2.0
     assert cs.main(["depth"]) == 2
     assert "depth needs FOLDER" in capsys.readouterr().err
+
+
+def test_depth_of_a_folder_that_is_no_run_says_so_in_one_line(tmp_path):
+    cs = _crack_study()
+    with pytest.raises(SystemExit) as e:
+        cs.depth_profile(tmp_path / "nothing")
+    assert str(e.value) == f"crack_study: {tmp_path / 'nothing'} is not a run folder (no lattice.npz)"
