@@ -79,6 +79,21 @@ def stats(folder) -> dict:
     return out
 
 
+def _last_frame(folder):
+    """A run folder's rest positions, springs, cell size, last snapshot and its broken
+    springs; one line (SystemExit) where the folder holds no run."""
+    from tacrack.recorder import read_frame
+    if not (Path(folder) / "lattice.npz").is_file():
+        raise SystemExit(f"crack_study: {folder} is not a run folder (no lattice.npz)")
+    lat = np.load(Path(folder) / "lattice.npz")
+    frames = sorted(glob.glob(str(Path(folder) / "snapshots" / "*.npz")))
+    if not frames:
+        raise SystemExit(f"crack_study: {folder} has no snapshots")
+    z = read_frame(frames[-1])
+    broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
+    return lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"]), z, broken
+
+
 DEPTH_MERGES = (0.0, 0.125, 0.25, 0.375, 0.5)
 """the merge widths [cm] at which ``depth`` reads the top face's spacing"""
 
@@ -91,18 +106,9 @@ def depth_profile(folder) -> dict:
     much the merged spacing owes to the merge (a face cut densely reads what the merge
     width sets)."""
     from tacrack.analysis import cracked_area_fraction, face_stats
-    from tacrack.recorder import read_frame
-    if not (Path(folder) / "lattice.npz").is_file():
-        raise SystemExit(f"crack_study: {folder} is not a run folder (no lattice.npz)")
-    lat = np.load(Path(folder) / "lattice.npz")
-    xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
+    xr, sn, h, z, broken = _last_frame(folder)
     if not _is_box(xr, h):
         raise SystemExit(f"crack_study: {folder} is not a box body: depth reads boxes only")
-    frames = sorted(glob.glob(str(Path(folder) / "snapshots" / "*.npz")))
-    if not frames:
-        raise SystemExit(f"crack_study: {folder} has no snapshots")
-    z = read_frame(frames[-1])
-    broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
     lo, hi = float(xr[:, 2].min()), float(xr[:, 2].max())
     planes = []
     for k in range(int(round((hi - lo) / h)), 0, -1):
@@ -126,13 +132,9 @@ def crack_map(out_png, folders):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
-    from tacrack.recorder import read_frame
     fig, axes = plt.subplots(1, len(folders), figsize=(4.2 * len(folders), 4.4), squeeze=False)
     for ax, d in zip(axes[0], folders):
-        lat = np.load(Path(d) / "lattice.npz")
-        xr, sn, h = lat["node_rest_position"], lat["spring_nodes"], float(lat["cell_size"])
-        z = read_frame(sorted(glob.glob(str(Path(d) / "snapshots" / "*.npz")))[-1])
-        broken = z["spring_broken"] if "spring_broken" in z else ~z["spring_alive"]
+        xr, sn, h, z, broken = _last_frame(d)
         on = np.abs(xr[:, 2] - xr[:, 2].max()) < 1e-6 * h
         m = broken & on[sn[:, 0]] & on[sn[:, 1]]
         a, b = xr[sn[m, 0], :2], xr[sn[m, 1], :2]
