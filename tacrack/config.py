@@ -35,14 +35,17 @@ class SupportConfig:
 
     kind: str = "glued"
     """'glued': nodes touching the table are held (clay stuck to its board); 'resting':
-    nodes can lift off, cannot sink in (penalty checked on every node, every
-    iteration), and touching nodes are kept from sliding by friction anchors."""
+    nodes can lift off and touching nodes are kept from sliding by friction anchors. With
+    either, no node sinks into the table (a penalty checked on every node, every
+    iteration): a piece cut from its glued base rests on the table instead of passing
+    through it."""
     table_x_max: float = math.inf
     """the table ends at x = table_x_max [cm] (the plate overhangs it); inf = everywhere"""
     base_dries: bool = False
     """whether faces lying on the table dry (our choice: they do not; the paper is silent)"""
     contact_stiffness_factor: float = 10.0
-    """contact/anchor penalty stiffness as a multiple of the dry spring stiffness (resting only)"""
+    """table contact penalty stiffness (both kinds) and friction anchor stiffness ('resting')
+    as a multiple of the dry spring stiffness"""
     base_shear_stiffness: float = math.inf
     """[dyn/cm^3] shear stiffness per area of the clay's bond to the table ('resting'
     support): each touching node's friction anchor gets this times its share of the base

@@ -40,7 +40,7 @@ class Model:
     table_x_max: float
     """the table's edge [cm] (1e30 for an endless table)"""
     contact_k: float
-    """table contact penalty stiffness [dyn/cm] (resting support; 0 when glued)"""
+    """table contact penalty stiffness [dyn/cm] (any node below the table top)"""
     force_scale_floor: float
     """an unloaded lattice's forces are compared with a dry spring stretched by 1e-9 h"""
     damp_unit: float
@@ -116,7 +116,9 @@ def build_model(lattice: Lattice, config: SceneConfig) -> Model:
     h = lattice.cell_size
     table_x_max = float(sup.table_x_max) if math.isfinite(sup.table_x_max) else 1e30
     k_dry = float(clay.stiffness(clay.shrink_limit, h))
-    contact_k = sup.contact_stiffness_factor * k_dry if sup.kind == "resting" else 0.0
+    # the table top pushes back on any node below it, glued or resting: a glued node is
+    # held anyway, and a piece cut from its glued base would otherwise swing through it
+    contact_k = sup.contact_stiffness_factor * k_dry
     x0 = lattice.node_position.copy()
     x0[:, 0] += config.x_offset
     on_table = on_table_nodes(x0, table_x_max)

@@ -57,6 +57,16 @@ def dry_all_uniformly(mech: Mechanics, t_hours: float, law="total"):
     mech.dry(t_hours, incremental=law == "incremental")
 
 
+def table_push(x, table_z, table_x_max):
+    """(dx, dz) per node: how far inside the table block (under its top, up to its edge) a
+    node is, as the push out through the nearer face (``kernels._contact``'s rule)."""
+    inside = (x[:, 0] <= table_x_max) & (x[:, 2] < table_z)
+    side, top = table_x_max - x[:, 0], table_z - x[:, 2]
+    dx = np.where(inside & (side < top), side, 0.0)
+    dz = np.where(inside & ~(side < top), top, 0.0)
+    return np.stack([dx, dz], axis=1)
+
+
 def numpy_balance(sim):
     """(RMS net force, RMS force scale) over free nodes, in numpy (glued cube: no anchors,
     the base held; the model of kernels.node_force written out again)."""
@@ -74,8 +84,9 @@ def numpy_balance(sim):
     for c in range(3):
         force[:, c] = np.bincount(a, f_s[:, c], n) - np.bincount(b, f_s[:, c], n)
     force[:, 2] -= lat.node_mass * m.gravity
-    pen = np.where((x[:, 0] <= m.table_x_max) & (x[:, 2] < m.table_z), m.table_z - x[:, 2], 0.0)
-    force[:, 2] += m.contact_k * pen
+    push = table_push(x, m.table_z, m.table_x_max)
+    force[:, 0] += m.contact_k * push[:, 0]
+    force[:, 2] += m.contact_k * push[:, 1]
     scale = lat.node_mass * m.gravity + np.bincount(a, np.abs(t), n) + np.bincount(b, np.abs(t), n)
     fixed = st.node_fixed()
     for c in range(3):

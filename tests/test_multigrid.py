@@ -14,7 +14,7 @@ from tacrack.scenes import CUBE_SIZE_CM, local_cube, with_changes
 from tacrack.simulation import Simulation
 from tacrack.solvers import multigrid as MG
 from tacrack.solvers.newton import NewtonPCG, NewtonSettings
-from tests._helpers import dry_all_uniformly, make_mech
+from tests._helpers import dry_all_uniformly, make_mech, table_push
 
 EPS = np.finfo(np.float64).eps
 TOL = 1e-6
@@ -175,8 +175,10 @@ def _level_one_reference(mech, mg, damp, leave_out=None):
         np.add.at(out, (b, slice(None), a), -k if out is dense else k)
     table_z, table_x_max, contact_k = mech.table_args()
     anchor = mech.anchor_k_eff.to_numpy()
-    contact = np.where((x[:, 0] <= table_x_max) & (x[:, 2] < table_z), contact_k, 0.0)
-    diag = np.stack([anchor, anchor, contact], axis=1) + damp * mech.model.dev.node_mass.to_numpy()[:, None]
+    push = table_push(x, table_z, table_x_max)
+    contact = np.where(push > 0.0, contact_k, 0.0)
+    diag = (np.stack([anchor + contact[:, 0], anchor, contact[:, 1]], axis=1)
+            + damp * mech.model.dev.node_mass.to_numpy()[:, None])
     idx = np.arange(n)
     for c in range(3):
         dense[idx, c, idx, c] += diag[:, c]

@@ -142,14 +142,23 @@ def _assert_the_papers_plate(cfg):
     assert t_two, "the plate never broke in two"
     assert t_two[0] > first_break + 10.0
     assert sim.piece_count() >= 2
-    # the piece that broke off fell past the table's edge and rests on the floor (within
-    # the contact's rest penetration g / w_c^2, tests/test_film.py)
-    from tacrack.physics.falling import CONTACT_OMEGA_RAD_S
+    # the piece that broke off fell past the table's edge and rests on the floor. Its lowest
+    # point is within the contacts' rest penetration: each touching point's normal spring is
+    # M w_c^2 (physics.falling), so a point carrying the whole weight M g sinks g / w_c^2
+    # (tests/test_film.py); a piece leaning on the table's side face as well can load the
+    # floor by more, through the friction there (Coulomb, mu = 0.5, the fall's default):
+    # vertically sum N_floor <= M g + mu sum N_side, horizontally sum N_side <= mu sum N_floor,
+    # so sum N_floor <= M g / (1 - mu^2), and no point sinks deeper than g / (w_c^2 (1 - mu^2))
+    import inspect
+    from tacrack.physics.falling import CONTACT_OMEGA_RAD_S, fall
     big = max(sim.result.falls, key=lambda f: len(f.nodes))
     assert big.time_h <= t_two[0]  # it fell when the plate broke in two
     lying = sim.state.pull("x")[big.nodes]
     assert big.result.at_rest
-    assert abs(lying[:, 2].min() + cfg.support.table_height) <= sim.model.gravity / CONTACT_OMEGA_RAD_S ** 2
+    mu = inspect.signature(fall).parameters["friction"].default  # what Simulation falls with
+    assert mu == 0.5
+    depth = sim.model.gravity / CONTACT_OMEGA_RAD_S ** 2 / (1.0 - mu * mu)
+    assert abs(lying[:, 2].min() + cfg.support.table_height) <= depth
     assert lying[:, 0].mean() > edge
 
 

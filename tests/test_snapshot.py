@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from _helpers import table_push
 from tacrack import recorder
 from tacrack.scenes import local_cube, with_changes
 from tacrack.simulation import Simulation
@@ -31,9 +32,9 @@ def net_force(z):
         force[:, c] += np.bincount(a, f_s[:, c], n) - np.bincount(b, f_s[:, c], n)
     scale = scale + np.bincount(a, np.abs(t), n) + np.bincount(b, np.abs(t), n)
     force[:, 2] -= z["node_mass"] * mech["gravity"]
-    pen = np.where((x[:, 0] <= mech["table_x_max"]) & (x[:, 2] < mech["table_z"]),
-                   mech["table_z"] - x[:, 2], 0.0)
-    force[:, 2] += mech["contact_k"] * pen
+    push = table_push(x, mech["table_z"], mech["table_x_max"])
+    force[:, 0] += mech["contact_k"] * push[:, 0]
+    force[:, 2] += mech["contact_k"] * push[:, 1]
     ka = z["node_anchor_k"]
     force[:, :2] -= ka[:, None] * (x[:, :2] - z["node_rest_position"][:, :2])
     fixed = z["node_held"].copy()

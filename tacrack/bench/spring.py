@@ -277,8 +277,9 @@ class NumpyPCG:
         self.mask[fixed == 7] = 0.0
         self.starts = self.off[:-1]
         self.nonempty = np.diff(self.off) > 0
-        # node_diag (contact, anchors) and damp are zero for the glued cube
-        assert m.contact_k == 0.0 and not m.node_anchor_k_np.any()
+        # node_diag (contact, anchors) and damp are zero for the glued cube: no anchors, and
+        # no node below the table top, where the contact penalty would act
+        assert (m.x.to_numpy()[:, 2] >= 0.0).all() and not m.node_anchor_k_np.any()  # table z = 0
 
     def tangent(self, p):
         dp = p[self.row] - p[self.nbr]

@@ -332,11 +332,19 @@ def _mask(v, fixed):
 
 @ti.func
 def _contact(z, xx, table_z, table_x_max):
-    """Penetration depth into the table top (>= 0)."""
-    pen = 0.0
+    """How far a node is inside the table, a solid block under its top (z < table_z) up to
+    its edge (x <= table_x_max), as the push out through the nearer face: (dx, dz) =
+    (table_x_max - x, 0) through the edge's face, or (0, table_z - z) through the top;
+    (0, 0) outside. Its length is continuous across the edge, and so is the penalty energy
+    (a node sagging past the edge below the top is pushed out sideways, not up through it)."""
+    dx, dz = 0.0, 0.0
     if xx <= table_x_max and z < table_z:
-        pen = table_z - z
-    return pen
+        side, top = table_x_max - xx, table_z - z
+        if side < top:
+            dx = side
+        else:
+            dz = top
+    return ti.Vector([dx, dz])
 
 
 @ti.kernel
@@ -373,7 +381,8 @@ def node_force(x: nd, x_anchor: nd, anchor_cap: nd, anchor_k_eff: nd, node_mass:
                     scale += extra[i].norm()
                 f[2] -= node_mass[i] * gravity
                 pen = _contact(x[i][2], x[i][0], table_z, table_x_max)
-                f[2] += contact_k * pen
+                f[0] += contact_k * pen[0]
+                f[2] += contact_k * pen[1]
                 dx = x[i][0] - x_anchor[i][0]
                 dy = x[i][1] - x_anchor[i][1]
                 ka = node_anchor_k[i]
@@ -428,7 +437,7 @@ def total_energy(x: nd, x_anchor: nd, anchor_cap: nd, x_rest: nd, node_mass: nd,
                 pull = _anchor_pull(x[i][0] - x_anchor[i][0], x[i][1] - x_anchor[i][1],
                                     node_anchor_k[i], anchor_cap[i])
                 acc += (node_mass[i] * gravity * (x[i][2] - x_rest[i][2])
-                        + 0.5 * contact_k * pen * pen + pull[2])
+                        + 0.5 * contact_k * pen.dot(pen) + pull[2])
         partial[blk, 0] = acc
     return _block_sum(partial, nbs + nbn, 0)
 
@@ -448,10 +457,13 @@ def spring_energy_sum(spring_energy: nd, partial: nd) -> ti.f64:
 
 @ti.func
 def _node_diag(z, xx, table_z, table_x_max, contact_k, ka):
-    dz = 0.0
-    if _contact(z, xx, table_z, table_x_max) > 0.0:
+    pen = _contact(z, xx, table_z, table_x_max)
+    dx, dz = 0.0, 0.0
+    if pen[0] > 0.0:
+        dx = contact_k
+    if pen[1] > 0.0:
         dz = contact_k
-    return ti.Vector([ka, ka, dz])
+    return ti.Vector([ka + dx, ka, dz])
 
 
 @ti.kernel
@@ -862,17 +874,23 @@ def explicit_step(x: nd, v: nd, force: nd, node_mass: nd, node_fixed: nd, dt: ti
 @ti.kernel
 def gershgorin_omega2(node_mass: nd, node_fixed: nd, node_anchor_k: nd, csr_offset: nd,
                       csr_spring: nd, spring_k: nd, spring_alive: nd, contact_k: ti.f64,
-                      partial: nd) -> ti.f64:
+                      partial: nd, x: nd, table_z: ti.f64, table_x_max: ti.f64,
+                      contact_reach: ti.f64) -> ti.f64:
     """Upper bound of omega_max^2 = lambda_max(M^-1 K): max over nodes of
-    (2 sum_s k_s + max(contact_k, anchor_k)) / m_i (Gershgorin's circle theorem on
-    the mass-scaled stiffness, with the tangent at its rest-state form k d d^T)."""
+    (2 sum_s k_s + max(contact, anchor_k)) / m_i (Gershgorin's circle theorem on
+    the mass-scaled stiffness, with the tangent at its rest-state form k d d^T); contact is
+    contact_k for a node over the table and below ``contact_reach`` above its top (one
+    that may touch it before the bound is taken again), 0 for the others."""
     n = node_mass.shape[0]
     nb = (n + BLOCK - 1) // BLOCK
     for blk in range(nb):
         best = 0.0
         for i in range(blk * BLOCK, ti.min(n, blk * BLOCK + BLOCK)):
             if node_fixed[i] != 7:
-                acc = ti.max(contact_k, node_anchor_k[i])
+                kc = 0.0
+                if x[i][0] <= table_x_max and x[i][2] < table_z + contact_reach:
+                    kc = contact_k
+                acc = ti.max(kc, node_anchor_k[i])
                 for e in range(csr_offset[i], csr_offset[i + 1]):
                     s = csr_spring[e]
                     if spring_alive[s] != 0:

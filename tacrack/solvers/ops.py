@@ -382,11 +382,16 @@ class Mechanics:
         graphs.repeat(kern)(count, *args)
 
     def omega2_bound(self) -> float:
-        """Gershgorin bound of omega_max^2 [1/s^2] from the current stiffnesses."""
+        """Gershgorin bound of omega_max^2 [1/s^2] from the current stiffnesses. The table's
+        contact counts for every node over it on a resting support (any may touch down), on a
+        glued one for those within half a cell of its top (a piece cut from the base)."""
         m, d = self.model.dev, self.state.dev
+        reach = (math.inf if self.model.config.support.kind == "resting"
+                 else 0.5 * self.model.lattice.cell_size)
         return K.gershgorin_omega2(m.node_mass, self.node_fixed, m.node_anchor_k, m.csr_offset,
                                    m.csr_spring, d["spring_k"], d["spring_alive"],
-                                   self.model.contact_k, self.partial)
+                                   self.model.contact_k, self.partial, self.x,
+                                   self.model.table_z, self.model.table_x_max, reach)
 
     def dot(self, a, b) -> float:
         return K.dot_vec(a, b, self.partial)
